@@ -1,0 +1,334 @@
+"""Skeletal candidates: one point per surface sample, found by tracing the inward normal.
+
+From each sample ``x0`` with outward unit normal ``n`` (Clemot & Digne 2023; the authors' code is
+``sample_skeleton_gpu`` in ``skeleton.py`` of github.com/MClemot/SkeletonLearning):
+
+1. **March** along ``d = -n`` from ``x0`` to the first point where ``u > 0`` again, or to the
+   box edge, or for at most ``ray_steps`` steps: the segment ``[x0, x0 + t_end d]`` inside the
+   shape.
+2. **Resample** the segment at ``resample`` midpoints ``t_k = t_end (k + 1/2) / resample``
+   (then, ``refinements`` times, again around the best one at a finer spacing) and keep the
+   point of least ``|grad(u)|`` (criterion ``"grad_norm"``: a fitted field is distance-like, ``|grad(u)| ~ 1``, except near the medial axis where it dips -- the paper's
+   skeleton criterion) or of least ``u`` (criterion ``"depth"``: for an exact SDF the inward
+   normal ray meets the medial axis at its deepest point, while ``|grad(u)| = 1`` almost
+   everywhere and says nothing).
+
+All steps are symbolic ``dr.while_loop``s chained without evaluating in between and run for
+all samples at once: one ``dr.eval``, one kernel launch (checked by the tests through
+``dr.kernel_history``). A candidate is kept when ``u < 0`` there (the authors keep the same).
+
+The radius of the ball centred at a candidate is either ``|u|`` there (``"field"``: exact for an
+exact SDF, biased where a fitted field is not distance-like) or the distance to the nearest
+surface sample (``"nearest"``: independent of how distance-like the field is; never below the
+distance to the sampled surface, above it by an amount that shrinks with the sample spacing).
+Both are returned; ``radius`` picks one.
+
+:func:`merge_candidates` then thins the candidates so that no two kept ones are within
+``merge_radius`` (the authors' ``reduce``, 0.01 in ``[-1, 1]^3``).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+
+import drjit as dr
+import numpy as np
+from scipy.spatial import cKDTree
+
+from . import backend
+from .samples import SurfaceSamples, field_dim, raise_if_nan
+from .sdf import from_dr_points, to_dr_points
+
+log = logging.getLogger(__name__)
+
+CRITERIA = ("grad_norm", "depth")
+RADII = ("nearest", "field")
+
+
+@dataclasses.dataclass(frozen=True)
+class Candidates:
+    """Skeletal candidate points with their ball radii, in the field's frame.
+
+    Attributes
+    ----------
+    points : numpy.ndarray
+        (K, dim) float64, candidate centres (inside the shape: ``u < 0``).
+    source : numpy.ndarray
+        (K,) int64, index into the :class:`~drskel.samples.SurfaceSamples` each came from.
+    grad_norm : numpy.ndarray
+        (K,) float64, ``|grad(u)|`` at ``points``.
+    radius_field : numpy.ndarray
+        (K,) float64, ``|u|`` at ``points``.
+    radius_nearest : numpy.ndarray
+        (K,) float64, distance from ``points`` to the nearest surface sample.
+    radius : numpy.ndarray
+        (K,) float64, the chosen radius: ``radius_nearest`` or ``radius_field``.
+    radius_kind : str
+        ``"nearest"`` or ``"field"``: which one ``radius`` is.
+    criterion : str
+        ``"grad_norm"`` or ``"depth"``: how each point was chosen on its ray.
+    """
+
+    points: np.ndarray
+    source: np.ndarray
+    grad_norm: np.ndarray
+    radius_field: np.ndarray
+    radius_nearest: np.ndarray
+    radius: np.ndarray
+    radius_kind: str
+    criterion: str
+
+    @property
+    def dim(self) -> int:
+        return self.points.shape[1]
+
+    def __len__(self) -> int:
+        return self.points.shape[0]
+
+    def subset(self, index: np.ndarray) -> "Candidates":
+        """The candidates at ``index`` (an integer or boolean array over the K candidates)."""
+        return dataclasses.replace(
+            self,
+            points=self.points[index],
+            source=self.source[index],
+            grad_norm=self.grad_norm[index],
+            radius_field=self.radius_field[index],
+            radius_nearest=self.radius_nearest[index],
+            radius=self.radius[index],
+        )
+
+
+def _box_exit(x0, d, lo: float, hi: float):
+    """Per lane, the ray parameter where ``x0 + t d`` (x0 in the box) leaves ``[lo, hi]^dim``."""
+    float_type = type(x0[0])
+    exit_t = dr.full(float_type, dr.inf, dr.width(x0))
+    for k in range(len(x0)):
+        wall = dr.select(d[k] > 0, hi, lo)
+        along = dr.abs(d[k]) > 1e-12
+        exit_t = dr.minimum(exit_t, dr.select(along, (wall - x0[k]) / dr.select(along, d[k], 1.0), dr.inf))
+    return dr.maximum(exit_t, 0.0)
+
+
+def _probe_segment(sdf, x0, d, t_lo, t_hi, resample: int, criterion: str, best):
+    """Symbolic loop over ``resample`` midpoints of ``[t_lo, t_hi]`` on each ray.
+
+    ``best`` is ``(t, key, u, grad_norm)`` of the best point so far, per lane; returns it updated.
+    """
+    float_type = type(t_lo)
+
+    def probing(k, *best):
+        return k < resample
+
+    def probe(k, best_t, best_key, best_u, best_grad_norm):
+        t = t_lo + (t_hi - t_lo) * ((float_type(k) + 0.5) / resample)
+        u, grad = sdf.eval_dr(x0 + t * d)
+        grad_norm = dr.norm(grad)
+        key = grad_norm if criterion == "grad_norm" else u
+        better = key < best_key  # strict: the first of equal minima wins
+        return (
+            k + 1,
+            dr.select(better, t, best_t),
+            dr.select(better, key, best_key),
+            dr.select(better, u, best_u),
+            dr.select(better, grad_norm, best_grad_norm),
+        )
+
+    k = dr.zeros(backend.current().ad.UInt32, dr.width(t_lo))
+    _, *best = dr.while_loop(
+        state=(k, *best), cond=probing, body=probe, labels=("k", "best_t", "best_key", "best_u", "best_grad_norm")
+    )
+    return tuple(best)
+
+
+def _trace(sdf, origins, directions, box, criterion, ray_steps, resample, refinements, safety, min_step):
+    """The Dr.Jit kernel: all loops for all rays, evaluated once. Returns numpy arrays."""
+    ad = backend.current().ad
+    lo, hi = box
+    count = origins.shape[0]
+    x0, d = to_dr_points(origins), to_dr_points(directions)
+    t_box = _box_exit(x0, d, lo, hi)
+
+    # Sphere tracing: a step of safety * |u| cannot cross the surface as long as the field's
+    # Lipschitz constant is below 1 / safety (1 for an exact SDF; a fitted field overshoots it
+    # a little), so no thin part is skipped, unlike a fixed step; a ray of depth t costs
+    # O(log(t / min_step)) evaluations instead of t / step. The min_step floor makes the march
+    # leave the surface it starts on (u ~ 0 there) and cross the exit surface.
+    t = dr.minimum(dr.full(ad.Float, min_step, count), t_box)
+    u, _ = sdf.eval_dr(x0 + t * d)
+
+    def marching(t, u, steps):
+        return (u <= 0) & (t < t_box) & (steps < ray_steps)
+
+    def march(t, u, steps):
+        t = dr.minimum(t + dr.maximum(safety * dr.abs(u), min_step), t_box)
+        u, _ = sdf.eval_dr(x0 + t * d)
+        return t, u, steps + 1
+
+    t_end, u_end, _ = dr.while_loop(
+        state=(t, u, dr.zeros(ad.UInt32, count)), cond=marching, body=march, labels=("t", "u", "steps")
+    )
+    unfinished = (u_end <= 0) & (t_end < t_box)
+
+    # Resampling: the first pass probes the whole segment, each refinement the interval of
+    # one probe spacing either side of the best point so far, carrying the best along.
+    inf = dr.full(ad.Float, dr.inf, count)
+    best = (dr.zeros(ad.Float, count), inf, dr.zeros(ad.Float, count), inf)
+    t_lo, t_hi = dr.zeros(ad.Float, count), t_end
+    for _ in range(1 + refinements):
+        best = _probe_segment(sdf, x0, d, t_lo, t_hi, resample, criterion, best)
+        spacing = (t_hi - t_lo) / resample
+        t_lo, t_hi = dr.maximum(best[0] - spacing, 0.0), dr.minimum(best[0] + spacing, t_end)
+    best_t, _, best_u, best_grad_norm = best
+    point = x0 + best_t * d
+    dr.eval(point, best_u, best_grad_norm, unfinished)
+    return (
+        from_dr_points(point).astype(np.float64),
+        np.asarray(best_u, np.float64),
+        np.asarray(best_grad_norm, np.float64),
+        np.asarray(unfinished, bool),
+    )
+
+
+def trace_candidates(
+    sdf,
+    samples: SurfaceSamples,
+    criterion: str = "grad_norm",
+    ray_steps: int = 128,
+    resample: int = 64,
+    refinements: int = 1,
+    radius: str = "nearest",
+    safety: float = 0.8,
+    min_step: float | None = None,
+) -> Candidates:
+    """Skeletal candidates: per sample, the best point on its inward normal segment.
+
+    Parameters
+    ----------
+    sdf : field of the :mod:`drskel.sdf` protocol
+        The field ``samples`` were drawn from (same frame, ``samples.box``).
+    samples : SurfaceSamples
+        (M, dim) surface points and outward unit normals.
+    criterion : {"grad_norm", "depth"}
+        Least ``|grad(u)|`` (the paper's, for fitted fields) or least ``u`` (exact SDFs).
+    ray_steps : int
+        Most sphere-tracing steps per ray; a ray still inside after them ends where it is.
+    resample : int
+        Points probed on each segment (>= 2); alone (``refinements=0``, the paper's single
+        pass) they place the candidate within half the segment length over ``resample``.
+    refinements : int
+        Further passes of ``resample`` probes over one probe spacing either side of the best
+        point so far; each divides that error bound by ``resample / 2``.
+    radius : {"nearest", "field"}
+        Which radius ``Candidates.radius`` holds (both are returned).
+    safety : float
+        Sphere-tracing step as a fraction of ``|u|``, in (0, 1].
+    min_step : float, optional
+        Smallest marching step; default ``1e-3 (hi - lo) / 2`` of ``samples.box``.
+
+    Returns
+    -------
+    Candidates
+        K <= M candidates (those with ``u < 0``), ``source`` indexing ``samples``.
+
+    Raises
+    ------
+    ValueError
+        Bad arguments, samples of another dimension, a NaN field, or no candidate inside.
+    """
+    dim = field_dim(sdf)
+    if criterion not in CRITERIA:
+        raise ValueError(f"criterion: expected one of {', '.join(CRITERIA)}, got {criterion!r}")
+    if radius not in RADII:
+        raise ValueError(f"radius: expected one of {', '.join(RADII)}, got {radius!r}")
+    if samples.dim != dim or len(samples) == 0:
+        raise ValueError(
+            f"samples: expected a non-empty SurfaceSamples of the field's dimension {dim}, got "
+            f"{len(samples)} samples of dimension {samples.dim}; draw them with sample_surface(sdf)"
+        )
+    if ray_steps < 1 or resample < 2 or refinements < 0 or not 0 < safety <= 1:
+        raise ValueError(
+            "ray_steps, resample, refinements, safety: expected >= 1, >= 2, >= 0 and in (0, 1], got "
+            f"{ray_steps!r}, {resample!r}, {refinements!r}, {safety!r}"
+        )
+    lo, hi = samples.box
+    min_step = 1e-3 * (hi - lo) / 2 if min_step is None else float(min_step)
+    if not min_step > 0:
+        raise ValueError(f"min_step: expected > 0, got {min_step!r}")
+
+    points, u, grad_norm, unfinished = _trace(
+        sdf, samples.points, -samples.normals, samples.box, criterion, ray_steps, resample, refinements, safety,
+        min_step,
+    )
+    raise_if_nan(np.isnan(u) | np.isnan(grad_norm), "on the inward normal rays")
+    if unfinished.any():
+        log.info("%d of %d rays were still inside after ray_steps=%d steps", unfinished.sum(), len(samples),
+                 ray_steps)
+    inside = u < 0
+    if not inside.any():
+        raise ValueError(
+            "samples: no inward normal ray found a point with u < 0; check that the normals point outwards "
+            "(drskel expects u < 0 inside) and that samples were drawn from this field"
+        )
+    log.info("candidates: %d of %d rays gave a point inside", inside.sum(), len(samples))
+    points = points[inside]
+    # Slow where many samples are nearly equidistant from a candidate, as on a medial axis: the
+    # whole sphere for its centre (2 s for 10 000 samples on 2 cores), a ring on a tube (0.16 s).
+    radius_nearest, _ = cKDTree(samples.points).query(points)
+    radius_field = np.abs(u[inside])
+    return Candidates(
+        points=points,
+        source=np.flatnonzero(inside).astype(np.int64),
+        grad_norm=grad_norm[inside],
+        radius_field=radius_field,
+        radius_nearest=np.asarray(radius_nearest, np.float64),
+        radius=radius_nearest if radius == "nearest" else radius_field,
+        radius_kind=radius,
+        criterion=criterion,
+    )
+
+
+def merge_candidates(candidates: Candidates, merge_radius: float) -> Candidates:
+    """Thin candidates so that no two kept ones lie within ``merge_radius`` of each other.
+
+    Greedy, in order of increasing ``grad_norm`` (ties: by index): a candidate is kept unless
+    an already kept one lies within ``merge_radius``; the kept one represents all it removed.
+    The representative is a traced candidate, not a cluster mean: a mean of points on a curved
+    or branching skeleton leaves it, and single-linkage clusters (union-find over close pairs)
+    would chain a densely sampled skeleton curve into one point. Lowest ``grad_norm`` first
+    keeps the points the paper's criterion trusts most; for an exact SDF (all ``grad_norm``
+    equal) it is the authors' index order.
+
+    Cost: the close pairs from one ``cKDTree.query_pairs`` (O(n log n + pairs)), then one pass
+    over the sorted candidates (O(n + pairs)).
+
+    Parameters
+    ----------
+    candidates : Candidates
+        K candidates.
+    merge_radius : float
+        Distance (field frame) within which candidates merge; 0 keeps all.
+
+    Returns
+    -------
+    Candidates
+        The kept ones (a subset, same fields; ``source`` still indexes the surface samples),
+        in their original order.
+    """
+    if not merge_radius >= 0:
+        raise ValueError(f"merge_radius: expected a distance >= 0, got {merge_radius!r}")
+    count = len(candidates)
+    pairs = cKDTree(candidates.points).query_pairs(merge_radius, output_type="ndarray")
+    # Symmetric adjacency in CSR form: neighbours of i are neighbour[start[i]:start[i + 1]].
+    ends = np.concatenate([pairs, pairs[:, ::-1]]) if pairs.size else np.zeros((0, 2), np.int64)
+    ends = ends[np.argsort(ends[:, 0], kind="stable")]
+    start = np.searchsorted(ends[:, 0], np.arange(count + 1))
+    neighbour = ends[:, 1]
+    removed = np.zeros(count, bool)
+    kept = np.zeros(count, bool)
+    for i in np.argsort(candidates.grad_norm, kind="stable"):
+        if not removed[i]:
+            kept[i] = True
+            removed[neighbour[start[i] : start[i + 1]]] = True
+    log.info("merge: %d of %d candidates kept (merge_radius=%g)", kept.sum(), count, merge_radius)
+    return candidates.subset(kept)

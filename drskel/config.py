@@ -1,0 +1,168 @@
+"""Configuration: frozen dataclasses whose field help is also the CLI help, and named presets.
+
+The paper's constants live here, once, with their source:
+  [NS]  Clémot & Digne, "Neural skeleton: implicit neural representation away from the surface", SMI 2023,
+        and its reference code (MClemot/SkeletonLearning): the effective loss weights are the products of the
+        code's nested factors, e.g. surface 100 (lambda_pc) x 100 (MSE factor) = 1e4.
+  [SIREN] Sitzmann et al., "Implicit neural representations with periodic activation functions", 2020.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import types
+import typing
+from pathlib import Path
+
+
+def option(default, help: str, **kwargs):
+    """A config field with its help text (shown by ``--help`` and kept in the dataclass metadata)."""
+    return dataclasses.field(default=default, metadata={"help": help, **kwargs})
+
+
+@dataclasses.dataclass(frozen=True)
+class FitConfig:
+    """How the neural field is fitted to an oriented point cloud."""
+
+    # --- network [NS]: 64 x 6 sine layers, omega0 = 30 [SIREN]
+    width: int = option(64, "neurons per hidden layer")
+    depth: int = option(6, "number of hidden (activated) layers")
+    activation: str = option("sine", "sine (SIREN), relu or softplus (the paper's ablations)", choices=("sine", "relu", "softplus"))
+    omega0: float = option(30.0, "SIREN frequency omega0 [SIREN]")
+    init: str = option(
+        "sphere",
+        "initial network: 'sphere' = pretrained to the SDF of a sphere of radius 0.5 (the paper's choice), 'random'",
+        choices=("sphere", "random"),
+    )
+    # --- optimisation
+    steps: int = option(1500, "Adam steps")
+    lr: float = option(2e-4, "Adam learning rate at the start")
+    lr_final: float = option(2e-5, "learning rate at the last step (cosine decay from lr)")
+    batch_surface: int = option(4096, "input points per step (fixed: Dr.Jit bakes the batch size into kernels)")
+    batch_box: int = option(4096, "uniform points of the box [-1, 1]^d per step (eikonal and TV)")
+    learning_points: int = option(1000, "anchor points with a coarse signed distance (the reference uses 1000)")
+    # --- loss weights [NS] (effective weights of the reference code)
+    w_surface: float = option(1e4, "weight of mean u^2 on the input points [NS: 100 x 100]")
+    w_normal: float = option(100.0, "weight of mean 1 - cos(grad u, n) on the input points [NS]")
+    w_eikonal: float = option(200.0, "weight of mean (|grad u| - 1)^2 on box points [NS]")
+    w_learning_value: float = option(1e3, "weight of the learning points' value MSE [NS: 100 x 10]")
+    w_learning_direction: float = option(100.0, "weight of the learning points' 1 - cos(grad u, target) [NS]")
+    learning_until: float = option(0.4, "fraction of the steps during which learning points are used [NS: 20 of 50]")
+    w_tv: float = option(20.0, "TV weight at step 0; it decays as w_tv / (1 + (k / k0)^2) [NS]")
+    tv_k0: float = option(0.2, "k0 of the TV decay as a fraction of the steps [NS: 10 of 50 epochs]")
+    tv: bool = option(True, "use the total variation of |grad u| (off: the paper's 'No TV' ablation)")
+    learning: bool = option(True, "use the learning points (off: the paper's 'No learning loss' ablation)")
+    # --- data
+    extent: float = option(0.8, "the input's bounding box is scaled so its largest half-side is this (box is [-1, 1])")
+    mesh_samples: int = option(50_000, "points sampled on a mesh input (area-uniform, with face normals)")
+    seed: int = option(0, "random seed: the same seed and backend give the same weights")
+
+    def __post_init__(self):
+        for name in ("width", "depth", "steps", "batch_surface", "batch_box", "mesh_samples"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"{name}: expected a positive integer, got {getattr(self, name)!r}")
+        if self.learning_points < 0:
+            raise ValueError(f"learning_points: expected >= 0, got {self.learning_points}")
+        if not 0.0 < self.extent < 1.0:
+            raise ValueError(f"extent: expected a value in (0, 1), got {self.extent}")
+        if self.lr <= 0 or self.lr_final <= 0:
+            raise ValueError(f"lr, lr_final: expected positive values, got {self.lr}, {self.lr_final}")
+
+
+FIT_PRESETS: dict[str, dict] = {
+    # the default: seconds on two cores
+    "fast": {},
+    # the reference code's batch sizes (25k surface, 25k box) and 10k learning points
+    "paper": dict(steps=4000, batch_surface=25_000, batch_box=25_000, learning_points=10_000, lr=1e-4, lr_final=1e-5),
+}
+
+
+@dataclasses.dataclass(frozen=True)
+class SkeletonConfig:
+    """How the skeleton is extracted from a field (all lengths in the field's unit box)."""
+
+    # --- surface samples [NS]: 10 000 samples, repulsion K = 3, 100 iterations
+    samples: int = option(10_000, "points drawn in the box and Newton-projected onto u = 0")
+    repulsion: bool = option(True, "tangential repulsion for uniform samples (off: the paper's 'no uniform resampling')")
+    repulsion_iterations: int = option(100, "repulsion iterations [NS]")
+    neighbours: int = option(3, "neighbours K of the repulsion [NS]")
+    # --- tracing
+    criterion: str = option(
+        "grad_norm",
+        "skeletal point on each inward ray: minimal |grad u| (the paper's), or minimal u ('depth', exact SDFs)",
+        choices=("grad_norm", "depth"),
+    )
+    radius: str = option(
+        "nearest",
+        "candidate radius: distance to the nearest surface sample ('nearest', the reference's) or |u| ('field')",
+        choices=("nearest", "field"),
+    )
+    merge_radius: float = option(0.01, "candidates closer than this are merged [NS: reduce_radius 0.01]")
+    # --- selection [NS]: delta 0.06 in the reference's box (scale 1 + 0.01), ~0.05 in ours (extent 0.8)
+    delta: float = option(0.05, "coverage dilation delta in unit-box lengths")
+    delta_fraction: float | None = option(None, "delta as a fraction of the samples' bounding-box diagonal (replaces delta)")
+    time_limit: float = option(60.0, "MILP time limit in seconds (then the best cover found, or greedy)")
+    mip_gap: float = option(1e-4, "relative MILP gap at which HiGHS stops")
+    seed: int = option(0, "random seed of the surface samples")
+
+    def __post_init__(self):
+        if self.samples < 10:
+            raise ValueError(f"samples: expected at least 10 surface samples, got {self.samples}")
+        if self.merge_radius < 0:
+            raise ValueError(f"merge_radius: expected >= 0, got {self.merge_radius}")
+        if self.time_limit <= 0:
+            raise ValueError(f"time_limit: expected a positive number of seconds, got {self.time_limit}")
+        from .selection import check_delta
+
+        check_delta(self.delta)
+        if self.delta_fraction is not None:
+            check_delta(self.delta_fraction)
+
+
+def preset(name: str, **overrides) -> FitConfig:
+    """A named preset (``fast`` or ``paper``) with field overrides."""
+    if name not in FIT_PRESETS:
+        raise ValueError(f"preset: expected one of {', '.join(FIT_PRESETS)}, got {name!r}")
+    return FitConfig(**{**FIT_PRESETS[name], **overrides})
+
+
+def add_arguments(parser: argparse.ArgumentParser, cls: type, group: str | None = None, prefix: str = "") -> None:
+    """Add one ``--<prefix>field-name`` option per dataclass field, with the field's help; defaults stay None."""
+    target = parser.add_argument_group(group) if group else parser
+    hints = typing.get_type_hints(cls)
+    for field in dataclasses.fields(cls):
+        dest = (prefix + field.name).replace("-", "_")
+        flag = "--" + dest.replace("_", "-")
+        kind = hints[field.name]
+        if typing.get_origin(kind) in (typing.Union, types.UnionType):  # "float | None": parse the float
+            kind = next(arg for arg in typing.get_args(kind) if arg is not type(None))
+        help_text = f"{field.metadata['help']} (default: {field.default})"
+        if kind is bool:
+            target.add_argument(flag, dest=dest, action=argparse.BooleanOptionalAction, default=None, help=help_text)
+        else:
+            target.add_argument(
+                flag, dest=dest, type=kind, default=None, choices=field.metadata.get("choices"), help=help_text
+            )
+
+
+def overrides_from(args: argparse.Namespace, cls: type, prefix: str = "") -> dict:
+    """The dataclass fields the user set on the command line (options added with ``prefix``)."""
+    values = {f.name: getattr(args, prefix + f.name, None) for f in dataclasses.fields(cls)}
+    return {name: value for name, value in values.items() if value is not None}
+
+
+def to_dict(config) -> dict:
+    return dataclasses.asdict(config)
+
+
+def write_config(path: str | Path, **sections) -> None:
+    """Write the resolved configuration (``config.json``) beside the outputs."""
+    from .export import write_json
+
+    write_json(path, {name: to_dict(value) if dataclasses.is_dataclass(value) else value for name, value in sections.items()})
+
+
+def read_config(path: str | Path) -> dict:
+    return json.loads(Path(path).read_text())

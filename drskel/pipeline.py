@@ -1,0 +1,132 @@
+"""The whole Neural-Skeleton pipeline as one function: input -> field -> skeleton -> outputs.
+
+``python -m drskel.fit`` is a thin command line over :func:`pipeline`; a Python user calls it
+(or any single stage) directly.
+"""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import io
+import logging
+import time
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+
+from . import backend
+from .config import FitConfig, SkeletonConfig, write_config
+from .export import atomic_write
+from .input import Normalization, PointCloud, load_point_cloud, normalize
+from .skeleton import Skeleton, extract_skeleton, write_skeleton
+from .train import COLUMNS, Checkpoint, FitResult, fit_field
+
+log = logging.getLogger(__name__)
+
+
+@dataclasses.dataclass(frozen=True)
+class PipelineResult:
+    """What :func:`pipeline` produced.
+
+    Attributes
+    ----------
+    cloud : PointCloud
+        The input, in input units.
+    normalization : Normalization
+        Input units -> the field's unit box.
+    fit : FitResult
+        The fitted field and its loss history.
+    skeleton : Skeleton or None
+        The extracted skeleton (field frame); None with ``fit_only``.
+    out_dir : Path or None
+        Where the outputs were written.
+    timings : dict
+        Wall seconds per stage.
+    """
+
+    cloud: PointCloud
+    normalization: Normalization
+    fit: FitResult
+    skeleton: Skeleton | None
+    out_dir: Path | None
+    timings: dict
+
+
+def write_losses(path: str | Path, history: np.ndarray) -> None:
+    """``losses.csv``: one row per step, every unweighted term, the learning rate and the weighted total."""
+    buffer = io.StringIO()
+    writer = csv.writer(buffer)
+    writer.writerow(COLUMNS)
+    for row in history:
+        writer.writerow([int(row[0])] + [f"{value:.9g}" for value in row[1:]])
+    with atomic_write(path, "w") as f:
+        f.write(buffer.getvalue())
+
+
+def pipeline(
+    source: str | Path | PointCloud,
+    fit_config: FitConfig = FitConfig(),
+    skeleton_config: SkeletonConfig = SkeletonConfig(),
+    out_dir: str | Path | None = None,
+    fit_only: bool = False,
+    callback: Callable[[int, dict], None] | None = None,
+    resume: Checkpoint | None = None,
+) -> PipelineResult:
+    """Run the pipeline on a file or an oriented point cloud (input units).
+
+    Parameters
+    ----------
+    source : path or PointCloud
+        A point cloud or mesh file (see :func:`drskel.input.load_point_cloud`) or a cloud.
+    fit_config : FitConfig
+        How the field is fitted.
+    skeleton_config : SkeletonConfig
+        How the skeleton is extracted.
+    out_dir : path, optional
+        Folder for ``field.npz``, ``config.json``, ``losses.csv`` and the skeleton files
+        (see :func:`drskel.skeleton.write_skeleton`); nothing is written when None.
+    fit_only : bool
+        Stop after the fit.
+    callback : callable, optional
+        Per-step progress callback of :func:`drskel.train.fit_field`.
+    resume : Checkpoint, optional
+        Continue an interrupted fit.
+    """
+    timings = {}
+    tic = time.perf_counter()
+    cloud = source if isinstance(source, PointCloud) else load_point_cloud(source, fit_config.mesh_samples, fit_config.seed)
+    unit_cloud, normalization = normalize(cloud, fit_config.extent)
+    timings["input"] = time.perf_counter() - tic
+
+    fit = fit_field(unit_cloud, fit_config, normalization, callback=callback, resume=resume)
+    timings["fit"] = fit.seconds
+    skeleton = None
+    if not fit_only and fit.checkpoint is None:
+        skeleton = extract_skeleton(fit.field, skeleton_config)
+        timings.update(skeleton.timings)
+
+    out = None
+    if out_dir is not None:
+        out = Path(out_dir)
+        out.mkdir(parents=True, exist_ok=True)
+        be = backend.current()
+        write_config(
+            out / "config.json",
+            fit=fit_config,
+            skeleton=None if fit_only else skeleton_config,
+            input=cloud.source,
+            normalization=normalization.to_dict(),
+            backend={"name": be.name, "threads": be.threads, "libllvm": str(be.libllvm) if be.libllvm else None},
+        )
+        write_losses(out / "losses.csv", fit.history)
+        if fit.checkpoint is not None:
+            fit.checkpoint.save(out / "checkpoint.npz")
+            log.warning("fit interrupted: resumable checkpoint written to %s", out / "checkpoint.npz")
+        else:
+            (out / "checkpoint.npz").unlink(missing_ok=True)
+        fit.field.save(out / "field.npz")
+        if skeleton is not None:
+            write_skeleton(out, skeleton, normalization)
+    return PipelineResult(cloud, normalization, fit, skeleton, out, timings)

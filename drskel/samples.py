@@ -1,0 +1,369 @@
+"""Uniform samples of a field's zero level set (the shape's surface).
+
+Two steps, both on any field of the :mod:`drskel.sdf` protocol, in the field's own frame
+(the box ``[lo, hi]^dim``, by default ``[-1, 1]^dim``):
+
+1. **Projection.** ``count`` points drawn uniformly in the box are moved onto ``u = 0`` by
+   Newton's method for one equation in ``dim`` unknowns, ``x <- x - u grad(u) / |grad(u)|^2``
+   (the minimal-norm step). All lanes run in one symbolic ``dr.while_loop`` that stops per
+   lane (after at least one step) when ``|u| < tol``, after ``newton_steps`` steps, or when
+   the lane leaves the box;
+   it is evaluated once (one kernel). Lanes that did not converge or left the box are
+   dropped. Newton-projected uniform points are *not* uniform on the surface (a surface
+   point collects every box point whose Newton path ends there), hence step 2.
+
+2. **Repulsion** (Clemot & Digne 2023; ``uniform_resampling`` in ``geometry.py`` of the
+   authors' code, github.com/MClemot/SkeletonLearning, read to learn the formula). Each sample
+   ``x_i`` with unit normal ``n_i`` is pushed away from its ``K`` nearest samples ``x_j``
+   along the tangent plane::
+
+       t_ij = (x_j - x_i) - ((x_j - x_i) . n_i) n_i                 # tangential offset
+       x_i <- x_i - alpha * sum_j exp(-|x_j - x_i|^2 / sigma) * t_ij / |t_ij|
+
+   (the weight uses the full distance, the direction only its tangential part), all samples
+   at once (Jacobi), then every sample is re-projected onto ``u = 0`` by the Newton loop of
+   step 1 (the authors use 2 fixed Newton steps and drop samples outside the box; here the
+   same converge-or-drop loop as step 1). The authors' constants, for 3D shapes in
+   ``[-1, 1]^3``: ``K = 3``, 100 iterations, ``alpha = 0.1 sqrt(D / N)``, ``sigma = 16 D / N``
+   with ``D = 2 sqrt(3)`` the box diagonal and ``N = 10 000`` the requested sample count
+   (``build_neural_skeleton.py``). ``sqrt(D / N)`` stands for the sample spacing on a
+   surface (spacing^2 ~ area / N); the generalisation here is ``h = (D / N)^(1 / (dim - 1))``,
+   ``alpha = 0.1 h`` and ``sigma = 16 h^2``, which is the authors' choice in 3D and keeps the
+   step a fraction of the spacing on a 2D curve (spacing ~ length / N), where ``sqrt(D / N)``
+   would be several spacings.
+
+The kNN search runs on the CPU (scipy's ``cKDTree``); the displacement is vectorised numpy
+and each re-projection one Dr.Jit kernel, so ``repulsion_iterations`` iterations launch
+``1 + repulsion_iterations`` kernels in all.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+from typing import NamedTuple
+
+import drjit as dr
+import numpy as np
+from scipy.spatial import cKDTree
+
+from . import backend
+from .sdf import from_dr_points, to_dr_points
+
+log = logging.getLogger(__name__)
+
+#: Fewer samples than this cannot define a kNN repulsion or a useful skeleton.
+MIN_COUNT = 10
+
+#: The authors' repulsion constants (see the module docstring).
+STEP_FACTOR = 0.1
+SIGMA_FACTOR = 16.0
+
+
+@dataclasses.dataclass(frozen=True)
+class SurfaceSamples:
+    """Samples of a field's zero level set, with the parameters that made them.
+
+    Attributes
+    ----------
+    points : numpy.ndarray
+        (M, dim) float64, on ``u = 0`` within ``tol``, in the field's frame (inside ``box``).
+    normals : numpy.ndarray
+        (M, dim) float64, unit outward normals ``grad(u) / |grad(u)|`` at ``points``.
+    residual : numpy.ndarray
+        (M,) float64, ``|u|`` at ``points`` (each below ``tol``).
+    dropped : int
+        Samples removed because Newton did not converge or left the box (projection and all
+        re-projections together); ``M = count - dropped``.
+    count : int
+        Points drawn in the box.
+    seed : int
+        Seed of the numpy generator that drew them.
+    box : tuple of float
+        ``(lo, hi)``: the field's frame is ``[lo, hi]^dim``.
+    newton_steps : int
+        Most Newton steps per projection.
+    tol : float
+        Convergence threshold on ``|u|``.
+    repulsion : bool
+        Whether the tangential repulsion ran.
+    repulsion_iterations : int
+        Repulsion iterations (0 when ``repulsion`` is False).
+    neighbours : int
+        ``K``, neighbours that repel each sample.
+    repulsion_step : float
+        ``alpha``, the step length per unit of summed repulsion.
+    repulsion_sigma : float
+        ``sigma`` of the Gaussian weight ``exp(-d^2 / sigma)`` (a squared length).
+    """
+
+    points: np.ndarray
+    normals: np.ndarray
+    residual: np.ndarray
+    dropped: int
+    count: int
+    seed: int
+    box: tuple[float, float]
+    newton_steps: int
+    tol: float
+    repulsion: bool
+    repulsion_iterations: int
+    neighbours: int
+    repulsion_step: float
+    repulsion_sigma: float
+
+    @property
+    def dim(self) -> int:
+        return self.points.shape[1]
+
+    def __len__(self) -> int:
+        return self.points.shape[0]
+
+
+class Projection(NamedTuple):
+    """Result of :func:`project` on N points (numpy, float64)."""
+
+    points: np.ndarray  # (N, dim)
+    u: np.ndarray  # (N,) field value at ``points``
+    grad: np.ndarray  # (N, dim) gradient at ``points``
+    start_u: np.ndarray  # (N,) field value at the start points
+    kept: np.ndarray  # (N,) bool: converged inside the box
+    nan: np.ndarray  # (N,) bool: NaN at the start, or at the end of a lane still in the box
+
+
+def field_dim(sdf) -> int:
+    """The dimension of a field of the :mod:`drskel.sdf` protocol, checked."""
+    dim = getattr(sdf, "dim", None)
+    if not callable(getattr(sdf, "eval_dr", None)) or dim not in (2, 3):
+        raise ValueError(
+            f"sdf: expected a field with dim 2 or 3 and eval_dr(p) -> (u, grad) (see drskel.sdf), "
+            f"got {type(sdf).__name__} with dim={dim!r}"
+        )
+    return dim
+
+
+def check_box(box) -> tuple[float, float]:
+    """``(lo, hi)`` as floats with ``lo < hi``; the field's frame is ``[lo, hi]^dim``."""
+    try:
+        lo, hi = (float(v) for v in box)
+    except (TypeError, ValueError):
+        raise ValueError(f"box: expected a pair (lo, hi) of numbers, got {box!r}") from None
+    if not lo < hi:
+        raise ValueError(f"box: expected lo < hi, got {box!r}")
+    return lo, hi
+
+
+def inside_box(p, lo: float, hi: float):
+    """Per-lane mask: the Dr.Jit point ``p`` lies in ``[lo, hi]^dim``."""
+    inside = (p[0] >= lo) & (p[0] <= hi)
+    for k in range(1, len(p)):
+        inside &= (p[k] >= lo) & (p[k] <= hi)
+    return inside
+
+
+def raise_if_nan(nan: np.ndarray, where: str) -> None:
+    """ValueError when the field gave NaN (value or gradient) at any lane of the (N,) mask ``nan``."""
+    if nan.any():
+        raise ValueError(
+            f"sdf: the field is NaN at {int(nan.sum())} of {nan.size} points ({where}); the fit diverged? "
+            "Check the field's training loss and parameters for NaN, or evaluate it with drskel.sdf.evaluate."
+        )
+
+
+def project(sdf, points: np.ndarray, box: tuple[float, float], newton_steps: int, tol: float) -> Projection:
+    """Newton-project (N, dim) points onto ``u = 0``: one symbolic loop, one kernel.
+
+    A lane takes at least one step and stops when ``|u| < tol`` (kept), after ``newton_steps``
+    steps, when it leaves the box, or when ``u`` is NaN (a NaN compares false). Where
+    ``grad(u)`` vanishes the step is zero rather than infinite, so the lane stalls and is dropped.
+    """
+    lo, hi = box
+    uint = backend.current().ad.UInt32
+    p = to_dr_points(points)
+    u, grad = sdf.eval_dr(p)
+    start_u = u
+    steps = dr.zeros(uint, points.shape[0])
+
+    def running(p, u, grad, steps):
+        # At least one step, so that re-projected samples land well below tol, not just under it.
+        unconverged = (dr.abs(u) >= tol) | (steps == 0)
+        return unconverged & (steps < newton_steps) & inside_box(p, lo, hi)
+
+    def newton_step(p, u, grad, steps):
+        p = p - grad * (u / dr.maximum(dr.squared_norm(grad), 1e-20))
+        u, grad = sdf.eval_dr(p)
+        return p, u, grad, steps + 1
+
+    p, u, grad, steps = dr.while_loop(
+        state=(p, u, grad, steps), cond=running, body=newton_step, labels=("p", "u", "grad", "steps")
+    )
+    inside = inside_box(p, lo, hi)
+    kept = (dr.abs(u) < tol) & inside
+    dr.eval(p, u, grad, start_u, kept, inside)
+    u_np, start_np = np.asarray(u, np.float64), np.asarray(start_u, np.float64)
+    grad_np = from_dr_points(grad).astype(np.float64)
+    # A lane that left the box may have met a field undefined there; only in-box NaN is an error.
+    nan = np.isnan(start_np) | ((np.isnan(u_np) | np.isnan(grad_np).any(axis=1)) & np.asarray(inside, bool))
+    return Projection(
+        points=from_dr_points(p).astype(np.float64),
+        u=u_np,
+        grad=grad_np,
+        start_u=start_np,
+        kept=np.asarray(kept, dtype=bool),
+        nan=nan,
+    )
+
+
+def unit_normals(grad: np.ndarray) -> np.ndarray:
+    """(N, dim) gradients -> unit vectors (a zero gradient stays zero)."""
+    length = np.linalg.norm(grad, axis=1, keepdims=True)
+    return grad / np.maximum(length, 1e-30)
+
+
+def repulsion_displacement(
+    points: np.ndarray, normals: np.ndarray, neighbours: int, step: float, sigma: float
+) -> np.ndarray:
+    """The move ``alpha * sum_j w_ij t_ij / |t_ij|`` each sample is pushed *back* by, (N, dim).
+
+    See the module docstring for the formula; ``points`` and ``normals`` are (N, dim).
+    """
+    distance, index = cKDTree(points).query(points, k=neighbours + 1)
+    # Column 0 is the sample itself (distance 0); a duplicate there instead gives a zero offset.
+    distance, index = distance[:, 1:], index[:, 1:]
+    offset = points[index] - points[:, None, :]  # (N, K, dim)
+    tangential = offset - np.einsum("nkd,nd->nk", offset, normals)[:, :, None] * normals[:, None, :]
+    direction = tangential / np.maximum(np.linalg.norm(tangential, axis=2, keepdims=True), 1e-30)
+    weight = np.exp(-(distance**2) / sigma)
+    return step * np.einsum("nk,nkd->nd", weight, direction)
+
+
+def repulsion_constants(dim: int, box: tuple[float, float], count: int) -> tuple[float, float]:
+    """Default ``(alpha, sigma)`` for ``count`` samples in ``[lo, hi]^dim`` (module docstring)."""
+    diagonal = (box[1] - box[0]) * np.sqrt(dim)
+    spacing = (diagonal / count) ** (1.0 / (dim - 1))
+    return STEP_FACTOR * spacing, SIGMA_FACTOR * spacing**2
+
+
+def _check_surface_found(projection: Projection, box, dim: int, newton_steps: int, tol: float) -> None:
+    """ValueError when the first projection found no surface; the drawn points double as the probe."""
+    region = f"the box [{box[0]}, {box[1]}]^{dim}"
+    count = projection.start_u.size
+    if np.all(projection.start_u > 0) or np.all(projection.start_u < 0):
+        sign, hint = (
+            ("positive", "a shape outside the box or a field in another frame")
+            if projection.start_u[0] > 0
+            else ("negative", "a shape larger than the box, or a flipped sign (drskel expects u < 0 inside)")
+        )
+        raise ValueError(
+            f"sdf: the field is {sign} at all {count} points drawn in {region}, so it has no zero level set "
+            f"there; check for {hint}, and that the field is given in its own frame {region}."
+        )
+    if not projection.kept.any():
+        raise ValueError(
+            f"sdf: no point converged onto u = 0 within newton_steps={newton_steps} steps to tol={tol} "
+            f"inside {region}; check that eval_dr returns the gradient of u, or raise newton_steps or tol."
+        )
+
+
+def sample_surface(
+    sdf,
+    count: int = 10_000,
+    seed: int = 0,
+    newton_steps: int = 32,
+    tol: float = 1e-5,
+    repulsion: bool = True,
+    repulsion_iterations: int = 100,
+    neighbours: int = 3,
+    repulsion_step: float | None = None,
+    repulsion_sigma: float | None = None,
+    box: tuple[float, float] = (-1.0, 1.0),
+) -> SurfaceSamples:
+    """Uniform samples of the zero level set of ``sdf`` (Newton projection, then repulsion).
+
+    Parameters
+    ----------
+    sdf : field of the :mod:`drskel.sdf` protocol
+        2D or 3D, negative inside, in its own frame ``[lo, hi]^dim``.
+    count : int
+        Points drawn uniformly in the box (>= 10); fewer come back (``dropped``).
+    seed : int
+        Seed of the numpy generator drawing them.
+    newton_steps, tol : int, float
+        Newton stops per lane at ``|u| < tol`` or after ``newton_steps`` steps; the lanes
+        that did not reach ``tol`` are dropped.
+    repulsion : bool
+        Run the tangential repulsion; False is the paper's "no uniform resampling" ablation.
+    repulsion_iterations, neighbours : int
+        Iterations and ``K`` of the repulsion (the authors': 100 and 3).
+    repulsion_step, repulsion_sigma : float, optional
+        ``alpha`` and ``sigma``; default ``0.1 h`` and ``16 h^2`` with
+        ``h = (D / count)^(1 / (dim - 1))``, ``D`` the box diagonal (the authors' values in 3D).
+    box : (float, float)
+        ``(lo, hi)`` of the field's frame ``[lo, hi]^dim``.
+
+    Returns
+    -------
+    SurfaceSamples
+        ``points`` (M, dim), ``normals`` (M, dim), ``residual`` (M,), float64.
+
+    Raises
+    ------
+    ValueError
+        ``count < 10``; the field has no zero level set in the box (one sign at all drawn
+        points, or no point converges); the field is NaN.
+    """
+    dim = field_dim(sdf)
+    box = check_box(box)
+    if not isinstance(count, (int, np.integer)) or count < MIN_COUNT:
+        raise ValueError(f"count: expected an integer >= {MIN_COUNT}, got {count!r}")
+    if newton_steps < 1 or not tol > 0:
+        raise ValueError(f"newton_steps and tol: expected >= 1 and > 0, got {newton_steps!r} and {tol!r}")
+    if repulsion and (repulsion_iterations < 0 or neighbours < 1):
+        raise ValueError(
+            f"repulsion_iterations and neighbours: expected >= 0 and >= 1, got {repulsion_iterations!r} "
+            f"and {neighbours!r}"
+        )
+    default_step, default_sigma = repulsion_constants(dim, box, count)
+    step = default_step if repulsion_step is None else float(repulsion_step)
+    sigma = default_sigma if repulsion_sigma is None else float(repulsion_sigma)
+    if not (step > 0 and sigma > 0):
+        raise ValueError(f"repulsion_step and repulsion_sigma: expected > 0, got {step!r} and {sigma!r}")
+
+    rng = np.random.default_rng(seed)
+    drawn = rng.uniform(box[0], box[1], size=(count, dim))
+    projection = project(sdf, drawn, box, newton_steps, tol)
+    raise_if_nan(projection.nan, "Newton projection of the points drawn in the box")
+    _check_surface_found(projection, box, dim, newton_steps, tol)
+    points, grad, u = (a[projection.kept] for a in (projection.points, projection.grad, projection.u))
+    log.info("projection: %d of %d points on u = 0 (%d dropped)", points.shape[0], count, count - points.shape[0])
+
+    iterations = repulsion_iterations if repulsion else 0
+    for _ in range(iterations):
+        if points.shape[0] <= neighbours:
+            raise ValueError(
+                f"neighbours: {points.shape[0]} samples are left, too few for neighbours={neighbours}; "
+                "raise count or newton_steps"
+            )
+        moved = points - repulsion_displacement(points, unit_normals(grad), neighbours, step, sigma)
+        projection = project(sdf, moved, box, newton_steps, tol)
+        raise_if_nan(projection.nan, "re-projection during the repulsion")
+        points, grad, u = (a[projection.kept] for a in (projection.points, projection.grad, projection.u))
+    if iterations:
+        log.info("repulsion: %d iterations, %d samples left", iterations, points.shape[0])
+
+    return SurfaceSamples(
+        points=points,
+        normals=unit_normals(grad),
+        residual=np.abs(u),
+        dropped=count - points.shape[0],
+        count=count,
+        seed=seed,
+        box=box,
+        newton_steps=newton_steps,
+        tol=tol,
+        repulsion=repulsion,
+        repulsion_iterations=iterations,
+        neighbours=neighbours,
+        repulsion_step=step,
+        repulsion_sigma=sigma,
+    )

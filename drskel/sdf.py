@@ -1,0 +1,189 @@
+"""Signed distance fields: the protocol every stage consumes, and exact analytic fields.
+
+A field is any object with
+
+* ``dim`` -- 2 or 3;
+* ``eval_dr(p) -> (u, grad)`` -- Dr.Jit, per lane: ``p`` is an ``Array2f``/``Array3f``
+  of the active backend, ``u`` a ``Float``, ``grad`` the same array type as ``p``.
+  It must be traceable inside ``dr.while_loop`` (no evaluation, no Python branching
+  on values), which is how sampling and tracing run it as one kernel.
+
+Coordinates are the field's own frame (for a fitted field: the normalised box
+``[-1, 1]^dim``). Negative inside, positive outside.
+
+The analytic fields here (sphere/disk, capsule, round cone, torus, union) have known
+medial axes, which the tests and benchmarks use.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Protocol, Sequence, runtime_checkable
+
+import drjit as dr
+import numpy as np
+
+from . import backend
+
+
+@runtime_checkable
+class SDF(Protocol):
+    dim: int
+
+    def eval_dr(self, p):
+        ...
+
+
+def to_dr_points(points: np.ndarray, double: bool = False):
+    """(N, dim) array -> Dr.Jit ``ArrayNf`` of the active backend."""
+    points = np.asarray(points)
+    if points.ndim != 2 or points.shape[1] not in (2, 3):
+        raise ValueError(f"points: expected an (N, 2) or (N, 3) array, got shape {points.shape}")
+    array = backend.current().array_type(points.shape[1], double)
+    dtype = np.float64 if double else np.float32
+    return array(*[np.ascontiguousarray(points[:, k], dtype=dtype) for k in range(points.shape[1])])
+
+
+def from_dr_points(p) -> np.ndarray:
+    """Dr.Jit ``ArrayNf`` -> (N, dim) numpy array."""
+    return np.stack([np.asarray(p[k]) for k in range(len(p))], axis=1)
+
+
+def evaluate(sdf: SDF, points: np.ndarray, double: bool = False) -> tuple[np.ndarray, np.ndarray]:
+    """Evaluate a field at (N, dim) points; returns ``u`` (N,) and ``grad`` (N, dim) as numpy."""
+    if np.asarray(points).shape[-1] != sdf.dim:
+        raise ValueError(f"points: the field is {sdf.dim}D but the points have shape {np.shape(points)}")
+    u, grad = sdf.eval_dr(to_dr_points(points, double))
+    dr.eval(u, grad)
+    return np.asarray(u), from_dr_points(grad)
+
+
+def _vec(p, values: Sequence[float]):
+    return type(p)(*[float(v) for v in values])
+
+
+def _safe_normalize(v):
+    n = dr.norm(v)
+    return v / dr.maximum(n, 1e-12), n
+
+
+@dataclasses.dataclass(frozen=True)
+class Sphere:
+    """Sphere (3D) or disk (2D) of ``radius`` around ``center``. Medial axis: the centre."""
+
+    center: tuple[float, ...]
+    radius: float
+
+    @property
+    def dim(self) -> int:
+        return len(self.center)
+
+    def eval_dr(self, p):
+        direction, dist = _safe_normalize(p - _vec(p, self.center))
+        return dist - self.radius, direction
+
+
+@dataclasses.dataclass(frozen=True)
+class RoundCone:
+    """Convex hull of two balls (``a``, ``ra``) and (``b``, ``rb``); a capsule when ``ra == rb``.
+
+    The exact distance: the closest point on the axis is found in the frame where the
+    cone's flank is a line (Quilez's round cone), which keeps it exact when ``ra != rb``.
+    Medial axis: the segment between the centres whose balls are not swallowed.
+    """
+
+    a: tuple[float, ...]
+    b: tuple[float, ...]
+    ra: float
+    rb: float
+
+    def __post_init__(self):
+        if len(self.a) != len(self.b):
+            raise ValueError(f"a and b: expected points of one dimension, got {self.a} and {self.b}")
+        length = float(np.linalg.norm(np.subtract(self.b, self.a)))
+        if length <= abs(self.ra - self.rb):
+            raise ValueError("RoundCone: one ball contains the other; use a Sphere instead")
+
+    @property
+    def dim(self) -> int:
+        return len(self.a)
+
+    def eval_dr(self, p):
+        a = _vec(p, self.a)
+        axis = np.subtract(self.b, self.a)
+        length = float(np.linalg.norm(axis))
+        e = _vec(p, axis / length)
+        sin_t = (self.ra - self.rb) / length  # the flank leans by asin((ra - rb) / L)
+        cos_t = float(np.sqrt(1.0 - sin_t * sin_t))
+        rel = p - a
+        x = dr.dot(rel, e)
+        radial = rel - x * e
+        y = dr.norm(radial)
+        radial_dir = radial / dr.maximum(y, 1e-12)
+        # Position along the flank's normal direction decides which part is closest.
+        k = sin_t * x + cos_t * y  # offset along the flank's outward normal
+        q = cos_t * x - sin_t * y  # coordinate along the flank; its tangent points are at 0 and L cos(t)
+        in_a = q < 0.0
+        in_b = q > cos_t * length
+        to_b = rel - length * e
+        dist_b = dr.norm(to_b)
+        dist_a = dr.norm(rel)
+        u_flank = k - self.ra
+        grad_flank = sin_t * e + cos_t * radial_dir
+        u = dr.select(in_a, dist_a - self.ra, dr.select(in_b, dist_b - self.rb, u_flank))
+        grad = dr.select(
+            in_a, rel / dr.maximum(dist_a, 1e-12), dr.select(in_b, to_b / dr.maximum(dist_b, 1e-12), grad_flank)
+        )
+        return u, grad
+
+
+def Capsule(a: Sequence[float], b: Sequence[float], radius: float) -> RoundCone:
+    """Segment ``a``-``b`` swept by a ball of ``radius``. Medial axis: the segment."""
+    return RoundCone(tuple(a), tuple(b), radius, radius)
+
+
+@dataclasses.dataclass(frozen=True)
+class Torus:
+    """Torus around the z axis: core circle of ``major`` radius in z = 0, tube ``minor`` radius.
+
+    Medial axis: the core circle.
+    """
+
+    major: float
+    minor: float
+    dim: int = dataclasses.field(default=3, init=False)
+
+    def eval_dr(self, p):
+        rho = dr.sqrt(p.x * p.x + p.y * p.y)
+        qx = rho - self.major
+        dist = dr.sqrt(qx * qx + p.z * p.z)
+        inv = 1.0 / dr.maximum(dist, 1e-12)
+        inv_rho = 1.0 / dr.maximum(rho, 1e-12)
+        grad = type(p)(qx * inv * p.x * inv_rho, qx * inv * p.y * inv_rho, p.z * inv)
+        return dist - self.minor, grad
+
+
+@dataclasses.dataclass(frozen=True)
+class Union:
+    """Union (minimum) of fields; exact outside, a lower bound on the depth inside near junctions."""
+
+    parts: tuple
+
+    def __post_init__(self):
+        if not self.parts:
+            raise ValueError("Union: expected at least one field")
+        if len({part.dim for part in self.parts}) != 1:
+            raise ValueError("Union: all fields must have the same dimension")
+
+    @property
+    def dim(self) -> int:
+        return self.parts[0].dim
+
+    def eval_dr(self, p):
+        u, grad = self.parts[0].eval_dr(p)
+        for part in self.parts[1:]:
+            u_k, grad_k = part.eval_dr(p)
+            closer = u_k < u
+            u = dr.select(closer, u_k, u)
+            grad = dr.select(closer, grad_k, grad)
+        return u, grad

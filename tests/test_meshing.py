@@ -1,0 +1,129 @@
+import math
+
+import numpy as np
+import pytest
+from scipy.spatial import ConvexHull, Delaunay
+
+from drskel import meshing
+
+
+def orthospheres(points, weights, simplices):
+    """Centre z and squared radius of each simplex's orthogonal sphere (power distance equal at its vertices)."""
+    p, w = points[simplices], weights[simplices]
+    # |z - p_k|^2 - w_k = |z - p_0|^2 - w_0  <=>  2 (p_k - p_0) . z = |p_k|^2 - |p_0|^2 - (w_k - w_0)
+    lhs = 2 * (p[:, 1:] - p[:, :1])
+    rhs = (p[:, 1:] ** 2).sum(-1) - (p[:, :1] ** 2).sum(-1) - (w[:, 1:] - w[:, :1])
+    z = np.linalg.solve(lhs, rhs[..., None])[..., 0]
+    return z, ((z - p[:, 0]) ** 2).sum(-1) - w[:, 0]
+
+
+def simplex_volumes(points, simplices):
+    p = points[simplices]
+    dim = points.shape[1]
+    return np.abs(np.linalg.det(p[:, 1:] - p[:, :1])) / math.factorial(dim)
+
+
+def as_set(simplices):
+    return set(map(tuple, np.sort(simplices, axis=1)))
+
+
+@pytest.mark.parametrize("dim", [2, 3])
+def test_power_spheres_are_empty_and_simplices_tile_the_hull(dim):
+    rng = np.random.default_rng(dim)
+    points = rng.uniform(-1, 1, (300, dim))
+    weights = rng.uniform(0, 0.05, 300)
+    simplices = meshing.regular_triangulation(points, weights)
+    assert simplices.dtype == np.int64 and simplices.shape[1] == dim + 1
+    z, rho2 = orthospheres(points, weights, simplices)
+    power = ((z[:, None, :] - points[None, :, :]) ** 2).sum(-1) - weights[None, :]
+    # No point is closer (in power distance) to an orthocentre than the simplex's own vertices.
+    assert (power >= rho2[:, None] - 1e-9).all()
+    assert simplex_volumes(points, simplices).sum() == pytest.approx(ConvexHull(points).volume, rel=1e-9)
+    # These weights hide some points: their power cells are empty.
+    assert len(np.unique(simplices)) < len(points)
+
+
+@pytest.mark.parametrize("dim", [2, 3])
+def test_equal_weights_give_the_delaunay_triangulation(dim):
+    rng = np.random.default_rng(10 + dim)
+    points = rng.normal(size=(250, dim))
+    simplices = meshing.regular_triangulation(points, np.full(250, 0.3))
+    assert as_set(simplices) == as_set(Delaunay(points).simplices)
+
+
+def test_a_point_with_a_small_weight_is_hidden():
+    square = np.array([[0.0, 0.0], [1.0, 0.0], [0.0, 1.0], [1.0, 1.0], [0.5, 0.5]])
+    weights = np.array([0.3, 0.3, 0.3, 0.3, -1.0])
+    simplices = meshing.regular_triangulation(square, weights)
+    assert 4 not in simplices and len(simplices) == 2
+    simplices = meshing.regular_triangulation(square, np.zeros(5))
+    assert len(simplices) == 4 and 4 in simplices
+
+
+def test_minimal_and_degenerate_inputs():
+    triangle = np.array([[0.0, 0.0], [1.0, 0.0], [0.0, 1.0]])
+    np.testing.assert_array_equal(meshing.regular_triangulation(triangle, [0.1, 5.0, 0.0]), [[0, 1, 2]])
+    with pytest.raises(ValueError, match="at least 4 points"):
+        meshing.regular_triangulation(np.eye(3), np.zeros(3))
+    flat = np.column_stack([np.random.default_rng(0).uniform(size=(20, 2)), np.zeros(20)])
+    with pytest.raises(ValueError, match="2-dimensional affine subspace"):
+        meshing.regular_triangulation(flat, np.zeros(20))
+    with pytest.raises(ValueError, match="weights"):
+        meshing.regular_triangulation(flat, np.zeros(19))
+
+
+@pytest.mark.parametrize("joggle", [False, True])
+def test_cospherical_grid_is_triangulated(joggle):
+    # A square grid with equal weights is maximally degenerate (every cell is cocircular).
+    grid = np.stack(np.meshgrid(np.arange(6.0), np.arange(5.0)), axis=-1).reshape(-1, 2)
+    simplices = meshing.regular_triangulation(grid, np.zeros(len(grid)), joggle=joggle)
+    assert simplex_volumes(grid, simplices).sum() == pytest.approx(20.0, rel=1e-9)
+    assert len(simplices) == 2 * 5 * 4
+
+
+def capsule_surface(rng, dim, n, half_length, radius):
+    """Uniform-ish samples on the boundary of a capsule around the x axis from -half_length to half_length."""
+    directions = rng.normal(size=(n, dim))
+    directions /= np.linalg.norm(directions, axis=1, keepdims=True)
+    axis = rng.uniform(-half_length - radius, half_length + radius, n)
+    inside = np.abs(axis) <= half_length
+    # The straight part: the axis point plus a direction orthogonal to x; the caps: a half sphere.
+    straight = directions.copy()
+    straight[:, 0] = 0
+    straight /= np.linalg.norm(straight, axis=1, keepdims=True)
+    cap_center = np.sign(axis) * half_length
+    directions[:, 0] = np.sign(axis) * np.abs(directions[:, 0])
+    points = np.where(inside[:, None], straight * radius, directions * radius)
+    points[:, 0] += np.where(inside, axis, cap_center)
+    return points
+
+
+@pytest.mark.parametrize("dim", [2, 3])
+def test_balls_along_a_capsule_axis_form_a_path(dim):
+    rng = np.random.default_rng(20 + dim)
+    samples = capsule_surface(rng, dim, 3000, 0.5, 0.2)
+    centers = np.zeros((11, dim))
+    centers[:, 0] = np.linspace(-0.5, 0.5, 11)
+    mesh = meshing.skeletal_mesh(centers, np.full(11, 0.2), samples, delta=0.02)
+    np.testing.assert_array_equal(mesh.edges, np.column_stack([np.arange(10), np.arange(1, 11)]))
+    assert mesh.triangles.shape == (0, 3)
+    assert mesh.dim == dim
+    np.testing.assert_array_equal(mesh.vertices, centers)
+
+
+@pytest.mark.parametrize("dim", [2, 3])
+def test_three_overlapping_balls_form_a_triangle(dim):
+    # Three big overlapping balls at the corners of a unit triangle: their power cells meet at the
+    # centroid, inside the shape, so the skeleton is the triangle with its three sides.
+    rng = np.random.default_rng(30 + dim)
+    centers = np.zeros((3, dim))
+    centers[:, :2] = [[0.0, 0.0], [1.0, 0.0], [0.5, math.sqrt(3) / 2]]
+    radii = np.full(3, 0.7)
+    directions = rng.normal(size=(3000, dim))
+    directions /= np.linalg.norm(directions, axis=1, keepdims=True)
+    on_spheres = centers[np.arange(3000) % 3] + 0.7 * directions
+    distances = np.linalg.norm(on_spheres[:, None] - centers[None], axis=2)
+    samples = on_spheres[(distances >= 0.7 - 1e-12).all(axis=1)]
+    mesh = meshing.skeletal_mesh(centers, radii, samples, delta=0.02)
+    np.testing.assert_array_equal(mesh.triangles, [[0, 1, 2]])
+    np.testing.assert_array_equal(mesh.edges, [[0, 1], [0, 2], [1, 2]])

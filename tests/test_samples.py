@@ -1,0 +1,160 @@
+"""Tests of drskel.samples on exact analytic fields (known surfaces and normals)."""
+
+import dataclasses
+
+import drskel  # noqa: F401  (picks the libLLVM before drjit is imported)
+import drjit as dr
+import numpy as np
+import pytest
+from scipy.spatial import cKDTree
+
+from drskel import sdf
+from drskel.samples import SurfaceSamples, repulsion_constants, sample_surface
+
+TORUS = sdf.Torus(0.5, 0.15)
+SPHERE = sdf.Sphere((0.1, -0.2, 0.05), 0.5)
+DISK = sdf.Sphere((0.1, 0.2), 0.5)
+
+
+def torus_normals(points):
+    rho = np.linalg.norm(points[:, :2], axis=1)
+    core = np.column_stack([points[:, :2] * (TORUS.major / rho)[:, None], np.zeros(len(points))])
+    offset = points - core
+    return offset / np.linalg.norm(offset, axis=1, keepdims=True)
+
+
+def nn_variation(points):
+    """Coefficient of variation of nearest-neighbour distances (0 for a perfectly even spread)."""
+    distance, _ = cKDTree(points).query(points, k=2)
+    return distance[:, 1].std() / distance[:, 1].mean()
+
+
+@pytest.fixture(scope="module")
+def torus_samples():
+    return {rep: sample_surface(TORUS, 4000, seed=1, repulsion=rep) for rep in (False, True)}
+
+
+def test_sphere_samples_lie_on_the_surface_with_its_normals():
+    s = sample_surface(SPHERE, 3000, seed=2, repulsion_iterations=10)
+    offset = s.points - np.array(SPHERE.center)
+    radius = np.linalg.norm(offset, axis=1)
+    assert s.points.dtype == np.float64 and s.points.shape == (len(s), 3) and s.normals.shape == (len(s), 3)
+    assert np.abs(radius - SPHERE.radius).max() < 1e-4
+    u, _ = sdf.evaluate(SPHERE, s.points)
+    assert np.abs(u).max() < 1e-4 and s.residual.max() < s.tol
+    assert np.abs(s.normals - offset / radius[:, None]).max() < 1e-4
+    assert np.allclose(np.linalg.norm(s.normals, axis=1), 1.0, atol=1e-6)
+    assert len(s) + s.dropped == s.count == 3000
+
+
+@pytest.mark.parametrize("repulsion", [False, True])
+def test_torus_samples_lie_on_the_surface_with_its_normals(torus_samples, repulsion):
+    s = torus_samples[repulsion]
+    u, _ = sdf.evaluate(TORUS, s.points)
+    assert np.abs(u).max() < 1e-4
+    assert np.abs(s.normals - torus_normals(s.points)).max() < 1e-4
+    assert len(s) > 0.99 * s.count
+
+
+def test_repulsion_evens_out_the_torus_samples(torus_samples):
+    # Measured (4000 samples, seed 1): 0.70 after projection alone, 0.14 after repulsion.
+    before, after = (nn_variation(torus_samples[rep].points) for rep in (False, True))
+    assert before > 0.6
+    assert after < 0.2
+    # Projection alone under-samples the inner half (rho < R, a share (pi R - 2 r) / (2 pi R) = 0.405
+    # of the area): measured 0.196; the 100 local repulsion steps move it to 0.34, not all the way.
+    rho = {rep: np.linalg.norm(torus_samples[rep].points[:, :2], axis=1) for rep in (False, True)}
+    inner = [np.mean(rho[rep] < TORUS.major) for rep in (False, True)]
+    assert inner[0] < 0.25 and 0.3 < inner[1] < 0.405
+
+
+def test_disk_2d_samples_lie_on_the_circle_and_even_out():
+    plain, even = (sample_surface(DISK, 2000, seed=3, repulsion=rep) for rep in (False, True))
+    for s in (plain, even):
+        offset = s.points - np.array(DISK.center)
+        radius = np.linalg.norm(offset, axis=1)
+        assert s.points.shape[1] == 2 and np.abs(radius - DISK.radius).max() < 1e-4
+        assert np.abs(s.normals - offset / radius[:, None]).max() < 1e-4
+    # Measured (2000 samples, seed 3): 1.14 (random points on a curve: exponential gaps) -> 0.44.
+    before, after = nn_variation(plain.points), nn_variation(even.points)
+    assert before > 0.9 and after < 0.5 * before
+
+
+def test_samples_stay_in_the_box():
+    # Half of this sphere sticks out of [-1, 1]^3: Newton paths that leave the box are dropped.
+    field = sdf.Sphere((0.9, 0.0, 0.0), 0.5)
+    s = sample_surface(field, 2000, seed=6, repulsion_iterations=10)
+    assert s.dropped > 0 and len(s) + s.dropped == 2000
+    assert np.all(np.abs(s.points) <= 1.0)
+    u, _ = sdf.evaluate(field, s.points)
+    assert np.abs(u).max() < 1e-4
+
+
+def test_same_seed_same_samples_other_seed_other_samples():
+    a, b, c = (sample_surface(TORUS, 500, seed=seed, repulsion_iterations=5) for seed in (7, 7, 8))
+    for field in ("points", "normals", "residual"):
+        assert np.array_equal(getattr(a, field), getattr(b, field))
+    assert not np.allclose(a.points, c.points)
+
+
+def test_parameters_are_recorded():
+    s = sample_surface(TORUS, 200, seed=4, repulsion=False, box=(-1.5, 1.5))
+    assert isinstance(s, SurfaceSamples)
+    assert (s.count, s.seed, s.box, s.repulsion, s.repulsion_iterations) == (200, 4, (-1.5, 1.5), False, 0)
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        s.count = 3
+
+
+def test_repulsion_constants_are_the_authors_in_3d():
+    step, sigma = repulsion_constants(3, (-1.0, 1.0), 10_000)
+    diagonal = 2 * np.sqrt(3)
+    assert step == pytest.approx(0.1 * np.sqrt(diagonal / 10_000))
+    assert sigma == pytest.approx(16 * diagonal / 10_000)
+
+
+def test_one_kernel_per_projection():
+    with dr.scoped_set_flag(dr.JitFlag.KernelHistory):
+        dr.kernel_history_clear()
+        sample_surface(TORUS, 300, seed=5, repulsion_iterations=3)
+        kernels = [k for k in dr.kernel_history() if k["type"] == dr.KernelType.JIT]
+    assert len(kernels) == 1 + 3
+
+
+@dataclasses.dataclass(frozen=True)
+class NaNAbove:
+    """The sphere's field, but NaN where x > 0.5 (a diverged fit)."""
+
+    dim: int = 3
+
+    def eval_dr(self, p):
+        u, grad = SPHERE.eval_dr(p)
+        return dr.select(p.x > 0.5, dr.nan, u), grad
+
+
+@dataclasses.dataclass(frozen=True)
+class WrongGradient:
+    """The sphere's value with a gradient that points nowhere useful (zero)."""
+
+    dim: int = 3
+
+    def eval_dr(self, p):
+        u, grad = SPHERE.eval_dr(p)
+        return u, grad * 0.0
+
+
+@pytest.mark.parametrize(
+    "field, kwargs, message",
+    [
+        (SPHERE, {"count": 5}, "count: expected an integer >= 10"),
+        (sdf.Sphere((5.0, 5.0, 5.0), 0.5), {}, "positive at all 500 points.*no zero level set"),
+        (sdf.Sphere((0.0, 0.0, 0.0), 10.0), {}, "negative at all 500 points.*sign"),
+        (NaNAbove(), {}, "NaN at .* points .*diverged"),
+        (WrongGradient(), {}, "no point converged onto u = 0"),
+        (object(), {}, "sdf: expected a field"),
+        (SPHERE, {"box": (1.0, -1.0)}, "box: expected lo < hi"),
+        (SPHERE, {"neighbours": 0}, "neighbours"),
+    ],
+)
+def test_errors_say_what_to_fix(field, kwargs, message):
+    with pytest.raises(ValueError, match=message):
+        sample_surface(field, **{"count": 500, **kwargs})

@@ -1,0 +1,75 @@
+"""Fitting: accuracy of a short fit on an analytic torus, determinism, Ctrl-C checkpoints and resume."""
+
+import os
+import signal
+
+import numpy as np
+import pytest
+
+from drskel import input as inp
+from drskel.config import FitConfig, preset
+from drskel.shapes import torus_cloud
+from drskel.train import Checkpoint, fit_field
+
+SMALL = dict(batch_surface=1024, batch_box=1024, learning_points=256)
+
+
+@pytest.fixture(scope="module")
+def torus():
+    return inp.normalize(torus_cloud(major=0.7, minor=0.2, count=5000, seed=0))
+
+
+@pytest.mark.slow
+def test_short_fit_reaches_the_surface(torus):
+    cloud, norm = torus
+    result = fit_field(cloud, preset("fast", steps=200, **SMALL), norm)
+    values = result.field.values(cloud.points)
+    cosine = np.sum(values.grad * cloud.normals, axis=1) / np.linalg.norm(values.grad, axis=1)
+    box = np.random.default_rng(0).uniform(-1, 1, (4000, 3))
+    eikonal = np.abs(np.linalg.norm(result.field.values(box).grad, axis=1) - 1.0)
+    # Tolerances measured on this fit (|u| 1e-3, cos 0.997, eikonal 0.05) with a 2-3x margin.
+    assert np.abs(values.u).mean() < 3e-3
+    assert cosine.mean() > 0.99
+    assert np.median(eikonal) < 0.15
+    assert result.history.shape == (200, 9)
+    assert np.all(np.isfinite(result.history[:, -1]))
+
+
+def test_same_seed_same_weights(torus):
+    cloud, _ = torus
+    config = FitConfig(steps=3, **SMALL)
+    first, second = fit_field(cloud, config), fit_field(cloud, config)
+    np.testing.assert_array_equal(first.field.params, second.field.params)
+    other = fit_field(cloud, FitConfig(steps=3, seed=1, **SMALL))
+    assert not np.array_equal(first.field.params, other.field.params)
+
+
+def test_interrupt_then_resume_equals_an_uninterrupted_fit(torus, tmp_path):
+    cloud, _ = torus
+    config = FitConfig(steps=8, **SMALL)
+
+    def interrupt_at_step_3(step, row):
+        if step == 3:
+            os.kill(os.getpid(), signal.SIGINT)
+
+    interrupted = fit_field(cloud, config, callback=interrupt_at_step_3)
+    assert interrupted.checkpoint is not None and interrupted.checkpoint.step == 4
+    assert len(interrupted.history) == 4
+    interrupted.checkpoint.save(tmp_path / "checkpoint.npz")
+    resumed = fit_field(cloud, config, resume=Checkpoint.load(tmp_path / "checkpoint.npz"))
+    straight = fit_field(cloud, config)
+    np.testing.assert_array_equal(resumed.field.params, straight.field.params)
+    np.testing.assert_array_equal(resumed.history, straight.history)
+
+
+def test_ablation_switches_drop_terms(torus):
+    cloud, _ = torus
+    result = fit_field(cloud, FitConfig(steps=2, tv=False, learning=False, **SMALL))
+    assert np.all(np.isnan(result.history[:, 5:8]))  # learning_value, learning_direction, tv
+
+
+def test_relu_and_softplus_fits_run(torus):
+    cloud, _ = torus
+    for activation in ("relu", "softplus"):
+        result = fit_field(cloud, FitConfig(steps=2, activation=activation, tv=False, **SMALL))
+        assert np.all(np.isfinite(result.field.params))
