@@ -1,4 +1,14 @@
-"""drskel: medial skeletons of shapes through neural implicit fields, on Dr.Jit and Mitsuba 3."""
+"""drskel: medial skeletons of shapes through neural implicit fields, on Dr.Jit and Mitsuba 3.
+
+Public API (loaded on first use, so that ``import drskel`` starts nothing)::
+
+    drskel.load_point_cloud, drskel.normalize      # input
+    drskel.fit_field, drskel.load_field            # field
+    drskel.extract_skeleton, drskel.write_skeleton # skeleton
+    drskel.pipeline                                # all of it
+"""
+
+import importlib
 
 from . import backend as _backend
 
@@ -6,3 +16,21 @@ from . import backend as _backend
 _backend.prepare_llvm()
 
 __version__ = "0.1.0"
+
+_PUBLIC = {
+    "load_point_cloud": "input",
+    "normalize": "input",
+    "fit_field": "train",
+    "load_field": "field",
+    "extract_skeleton": "skeleton",
+    "write_skeleton": "skeleton",
+    "pipeline": "pipeline",
+}
+
+__all__ = sorted(_PUBLIC)
+
+
+def __getattr__(name):
+    if name in _PUBLIC:
+        return getattr(importlib.import_module(f".{_PUBLIC[name]}", __name__), name)
+    raise AttributeError(f"module 'drskel' has no attribute {name!r}")

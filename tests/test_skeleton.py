@@ -1,0 +1,94 @@
+"""The whole extraction on exact analytic fields, whose medial axes are known, and its outputs."""
+
+import json
+
+import numpy as np
+import pytest
+
+from drskel import metrics, sdf
+from drskel.config import SkeletonConfig
+from drskel.export import read_skeleton_ply
+from drskel.input import Normalization
+from drskel.skeleton import extract_skeleton, write_skeleton
+
+EXACT = dict(criterion="depth", radius="field", samples=4000, repulsion_iterations=30, delta=0.02)
+DIAGONAL = 2 * np.sqrt(3)
+
+
+def dense_skeleton(skeleton, spacing=0.002):
+    mesh = skeleton.mesh
+    return metrics.sample_skeleton(mesh.vertices, mesh.edges, mesh.triangles, spacing)
+
+
+def segment(a, b, count=2000):
+    t = np.linspace(0, 1, count)[:, None]
+    return (1 - t) * np.asarray(a) + t * np.asarray(b)
+
+
+@pytest.fixture(scope="module")
+def torus_skeleton():
+    return extract_skeleton(sdf.Torus(0.5, 0.15), SkeletonConfig(**EXACT))
+
+
+def test_torus_gives_one_loop_on_the_core_circle(torus_skeleton):
+    t = np.linspace(0, 2 * np.pi, 4000, endpoint=False)
+    circle = np.stack([0.5 * np.cos(t), 0.5 * np.sin(t), 0 * t], axis=1)
+    assert torus_skeleton.betti == (1, 1)
+    distance = metrics.hausdorff(dense_skeleton(torus_skeleton), circle).symmetric
+    assert distance <= 0.005 * DIAGONAL
+    np.testing.assert_allclose(torus_skeleton.mesh.radii, 0.15, atol=0.01)
+    assert torus_skeleton.selection.status == "Optimal" and len(torus_skeleton.selection.uncovered) == 0
+
+
+def test_capsule_gives_a_segment():
+    a, b = (-0.4, 0.0, 0.0), (0.4, 0.1, 0.0)
+    skeleton = extract_skeleton(sdf.Capsule(a, b, 0.2), SkeletonConfig(**EXACT))
+    assert skeleton.betti == (1, 0)
+    assert len(skeleton.mesh.triangles) == 0
+    # The selected balls are on the segment and the path spans it.
+    assert metrics.hausdorff(dense_skeleton(skeleton), segment(a, b)).a_to_b < 0.01
+    assert metrics.hausdorff(segment(a, b), dense_skeleton(skeleton)).a_to_b < 0.2 + 0.02
+
+
+def test_union_of_capsules_gives_the_tree():
+    arms = [((0.0, 0.0, 0.0), (0.6, 0.0, 0.0)), ((0.0, 0.0, 0.0), (-0.3, 0.5, 0.0)), ((0.0, 0.0, 0.0), (-0.3, -0.5, 0.0))]
+    shape = sdf.Union(tuple(sdf.Capsule(a, b, 0.12) for a, b in arms))
+    skeleton = extract_skeleton(shape, SkeletonConfig(**{**EXACT, "samples": 6000}))
+    assert skeleton.betti == (1, 0)
+    truth = np.concatenate([segment(a, b) for a, b in arms])
+    # Within r/4 of the segments: the union's medial axis also has small sheets in the
+    # concave corners of the junction, where a ball touches two arms.
+    assert metrics.hausdorff(dense_skeleton(skeleton), truth).a_to_b < 0.03
+    # Three branches: three leaves in the skeleton graph.
+    degree = np.bincount(skeleton.mesh.edges.ravel(), minlength=len(skeleton.mesh.vertices))
+    assert np.sum(degree == 1) == 3
+
+
+def test_disk_in_2d():
+    skeleton = extract_skeleton(sdf.Sphere((0.1, -0.1), 0.5), SkeletonConfig(**{**EXACT, "samples": 2000}))
+    assert np.linalg.norm(skeleton.mesh.vertices - [0.1, -0.1], axis=1).max() < 0.05
+
+
+def test_outputs_in_input_coordinates(torus_skeleton, tmp_path):
+    norm = Normalization(np.array([10.0, 0.0, -2.0]), 0.5)
+    summary = write_skeleton(tmp_path, torus_skeleton, norm)
+    mesh = read_skeleton_ply(tmp_path / "skeleton.ply")
+    np.testing.assert_allclose(mesh.vertices, norm.from_unit(torus_skeleton.mesh.vertices), atol=1e-5)
+    np.testing.assert_allclose(mesh.radii, torus_skeleton.mesh.radii / 0.5, rtol=1e-5)
+    on_disk = json.loads((tmp_path / "skeleton.json").read_text())
+    assert on_disk["betti"] == {"b0": 1, "b1": 1} == summary["betti"]
+    assert on_disk["selection"]["status"] == "Optimal"
+    for name in ("skeleton.obj", "candidates.ply", "surface_samples.ply"):
+        assert (tmp_path / name).stat().st_size > 0
+
+
+def test_bad_parameters_are_reported():
+    with pytest.raises(ValueError, match="delta"):
+        SkeletonConfig(delta=0.0)
+    with pytest.raises(ValueError, match="samples"):
+        SkeletonConfig(samples=5)
+
+
+def test_field_without_surface_in_the_box():
+    with pytest.raises(ValueError, match="u = 0|zero level|sign"):
+        extract_skeleton(sdf.Sphere((0.0, 0.0, 0.0), 5.0), SkeletonConfig(**EXACT))
