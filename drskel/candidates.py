@@ -7,15 +7,23 @@ From each sample ``x0`` with outward unit normal ``n`` (Clemot & Digne 2023; the
    box edge, or for at most ``ray_steps`` steps: the segment ``[x0, x0 + t_end d]`` inside the
    shape.
 2. **Resample** the segment at ``resample`` midpoints ``t_k = t_end (k + 1/2) / resample``
-   (then, ``refinements`` times, again around the best one at a finer spacing) and keep the
-   point of least ``|grad(u)|`` (criterion ``"grad_norm"``: a fitted field is distance-like, ``|grad(u)| ~ 1``, except near the medial axis where it dips -- the paper's
-   skeleton criterion) or of least ``u`` (criterion ``"depth"``: for an exact SDF the inward
-   normal ray meets the medial axis at its deepest point, while ``|grad(u)| = 1`` almost
-   everywhere and says nothing).
+   (then, ``refinements`` times, at ``refine_resample`` midpoints of one probe spacing either
+   side of the best one) and keep the point of least ``|grad(u)|`` (criterion
+   ``"grad_norm"``: a fitted field is distance-like, ``|grad(u)| ~ 1``, except near the medial
+   axis where it dips -- the paper's skeleton criterion) or of least ``u`` (criterion
+   ``"depth"``: for an exact SDF the inward normal ray meets the medial axis at its deepest
+   point, while ``|grad(u)| = 1`` almost everywhere and says nothing).
 
-All steps are symbolic ``dr.while_loop``s chained without evaluating in between and run for
+The first pass must find the global minimum on the segment, later ones only sharpen it: each
+divides the probe spacing by ``refine_resample / 2``, so that the defaults (32, then 3 x 8)
+place a candidate as finely as 64 + 64 probes (within ``t_end / 4096``) with 56 evaluations
+instead of 128 (measured on a fitted SIREN torus: the same candidates within 2e-4).
+
+Both steps are symbolic ``dr.while_loop``s chained without evaluating in between and run for
 all samples at once: one ``dr.eval``, one kernel launch (checked by the tests through
-``dr.kernel_history``). A candidate is kept when ``u < 0`` there (the authors keep the same).
+``dr.kernel_history``). Each loop holds the field once -- the march asks for ``u`` only, and
+Dr.Jit drops the unused gradient -- which keeps the kernel's compile time low for a neural
+field. A candidate is kept when ``u < 0`` there (the authors keep the same).
 
 The radius of the ball centred at a candidate is either ``|u|`` there (``"field"``: exact for an
 exact SDF, biased where a fitted field is not distance-like) or the distance to the nearest
@@ -37,8 +45,8 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from . import backend
-from .samples import SurfaceSamples, field_dim, raise_if_nan
-from .sdf import from_dr_points, to_dr_points
+from .samples import SurfaceSamples, dr_points, field_dim, raise_if_nan
+from .sdf import from_dr_points
 
 log = logging.getLogger(__name__)
 
@@ -110,55 +118,23 @@ def _box_exit(x0, d, lo: float, hi: float):
     return dr.maximum(exit_t, 0.0)
 
 
-def _probe_segment(sdf, x0, d, t_lo, t_hi, resample: int, criterion: str, best):
-    """Symbolic loop over ``resample`` midpoints of ``[t_lo, t_hi]`` on each ray.
+def _march(sdf, x0, d, t_box, ray_steps: int, safety: float, min_step: float):
+    """Symbolic sphere tracing from ``x0`` along ``d`` to where ``u > 0`` again (or ``t_box``).
 
-    ``best`` is ``(t, key, u, grad_norm)`` of the best point so far, per lane; returns it updated.
+    Returns ``(t_end, unfinished)``: the segment's end per ray, and the mask of rays still
+    inside after ``ray_steps`` steps. Only ``u`` is used: Dr.Jit drops the unused gradient.
     """
-    float_type = type(t_lo)
-
-    def probing(k, *best):
-        return k < resample
-
-    def probe(k, best_t, best_key, best_u, best_grad_norm):
-        t = t_lo + (t_hi - t_lo) * ((float_type(k) + 0.5) / resample)
-        u, grad = sdf.eval_dr(x0 + t * d)
-        grad_norm = dr.norm(grad)
-        key = grad_norm if criterion == "grad_norm" else u
-        better = key < best_key  # strict: the first of equal minima wins
-        return (
-            k + 1,
-            dr.select(better, t, best_t),
-            dr.select(better, key, best_key),
-            dr.select(better, u, best_u),
-            dr.select(better, grad_norm, best_grad_norm),
-        )
-
-    k = dr.zeros(backend.current().ad.UInt32, dr.width(t_lo))
-    _, *best = dr.while_loop(
-        state=(k, *best), cond=probing, body=probe, labels=("k", "best_t", "best_key", "best_u", "best_grad_norm")
-    )
-    return tuple(best)
-
-
-def _trace(sdf, origins, directions, box, criterion, ray_steps, resample, refinements, safety, min_step):
-    """The Dr.Jit kernel: all loops for all rays, evaluated once. Returns numpy arrays."""
     ad = backend.current().ad
-    lo, hi = box
-    count = origins.shape[0]
-    x0, d = to_dr_points(origins), to_dr_points(directions)
-    t_box = _box_exit(x0, d, lo, hi)
+    count = dr.width(x0)
 
-    # Sphere tracing: a step of safety * |u| cannot cross the surface as long as the field's
-    # Lipschitz constant is below 1 / safety (1 for an exact SDF; a fitted field overshoots it
-    # a little), so no thin part is skipped, unlike a fixed step; a ray of depth t costs
-    # O(log(t / min_step)) evaluations instead of t / step. The min_step floor makes the march
-    # leave the surface it starts on (u ~ 0 there) and cross the exit surface.
-    t = dr.minimum(dr.full(ad.Float, min_step, count), t_box)
-    u, _ = sdf.eval_dr(x0 + t * d)
-
+    # A step of safety * |u| cannot cross the surface as long as the field's Lipschitz constant
+    # is below 1 / safety (1 for an exact SDF; a fitted field overshoots it a little), so no thin
+    # part is skipped, unlike a fixed step; a ray of depth t costs O(log(t / min_step))
+    # evaluations instead of t / step. The min_step floor makes the march leave the surface it
+    # starts on (where u ~ 0, hence the start value 0) and cross the exit surface.
     def marching(t, u, steps):
-        return (u <= 0) & (t < t_box) & (steps < ray_steps)
+        # The first evaluation (at min_step) is not counted as a step: ray_steps + 1 in all.
+        return (u <= 0) & (t < t_box) & (steps <= ray_steps)
 
     def march(t, u, steps):
         t = dr.minimum(t + dr.maximum(safety * dr.abs(u), min_step), t_box)
@@ -166,20 +142,75 @@ def _trace(sdf, origins, directions, box, criterion, ray_steps, resample, refine
         return t, u, steps + 1
 
     t_end, u_end, _ = dr.while_loop(
-        state=(t, u, dr.zeros(ad.UInt32, count)), cond=marching, body=march, labels=("t", "u", "steps")
+        state=(dr.zeros(ad.Float, count), dr.zeros(ad.Float, count), dr.zeros(ad.UInt32, count)),
+        cond=marching,
+        body=march,
+        labels=("t", "u", "steps"),
     )
-    unfinished = (u_end <= 0) & (t_end < t_box)
+    return t_end, (u_end <= 0) & (t_end < t_box)
 
-    # Resampling: the first pass probes the whole segment, each refinement the interval of
-    # one probe spacing either side of the best point so far, carrying the best along.
+
+def _probe(sdf, x0, d, t_end, criterion: str, resample: int, refinements: int, refine_resample: int):
+    """Symbolic search for the best point on ``[0, t_end]`` of each ray: ``(t, u, |grad u|)``.
+
+    One loop over all passes (so the field appears once in the kernel): the first probes the
+    ``resample`` midpoints of the segment, each of the ``refinements`` further passes the
+    ``refine_resample`` midpoints of one probe spacing either side of the best point so far.
+    """
+    ad = backend.current().ad
+    count = dr.width(x0)
+    zero = dr.zeros(ad.Float, count)
     inf = dr.full(ad.Float, dr.inf, count)
-    best = (dr.zeros(ad.Float, count), inf, dr.zeros(ad.Float, count), inf)
-    t_lo, t_hi = dr.zeros(ad.Float, count), t_end
-    for _ in range(1 + refinements):
-        best = _probe_segment(sdf, x0, d, t_lo, t_hi, resample, criterion, best)
-        spacing = (t_hi - t_lo) / resample
-        t_lo, t_hi = dr.maximum(best[0] - spacing, 0.0), dr.minimum(best[0] + spacing, t_end)
-    best_t, _, best_u, best_grad_norm = best
+    state = (
+        dr.zeros(ad.UInt32, count),  # pass: 0 the whole segment, then the refinements
+        dr.zeros(ad.UInt32, count),  # probe within the pass
+        zero,  # the pass's interval [t_lo, t_hi]
+        t_end,
+        zero,  # best t, its key (|grad u| or u), u and |grad u| so far
+        inf,
+        zero,
+        inf,
+    )
+
+    def probing(pass_, *rest):
+        return pass_ <= refinements
+
+    def probe(pass_, k, t_lo, t_hi, best_t, best_key, best_u, best_grad_norm):
+        probes = dr.select(pass_ == 0, ad.UInt32(resample), ad.UInt32(refine_resample))
+        t = t_lo + (t_hi - t_lo) * ((ad.Float(k) + 0.5) / ad.Float(probes))
+        u, grad = sdf.eval_dr(x0 + t * d)
+        grad_norm = dr.norm(grad)
+        key = grad_norm if criterion == "grad_norm" else u
+        better = key < best_key  # strict: the first of equal minima wins
+        best_t, best_key = dr.select(better, t, best_t), dr.select(better, key, best_key)
+        best_u, best_grad_norm = dr.select(better, u, best_u), dr.select(better, grad_norm, best_grad_norm)
+        k = k + 1
+        done = k == probes
+        spacing = (t_hi - t_lo) / ad.Float(probes)
+        t_lo = dr.select(done, dr.maximum(best_t - spacing, 0.0), t_lo)
+        t_hi = dr.select(done, dr.minimum(best_t + spacing, t_end), t_hi)
+        return (
+            dr.select(done, pass_ + 1, pass_), dr.select(done, ad.UInt32(0), k), t_lo, t_hi, best_t, best_key, best_u,
+            best_grad_norm,
+        )
+
+    *_, best_t, _, best_u, best_grad_norm = dr.while_loop(
+        state=state,
+        cond=probing,
+        body=probe,
+        labels=("pass", "k", "t_lo", "t_hi", "best_t", "best_key", "best_u", "best_grad_norm"),
+    )
+    return best_t, best_u, best_grad_norm
+
+
+def _trace(sdf, origins, directions, box, criterion, ray_steps, resample, refinements, refine_resample, safety,
+           min_step):
+    """The Dr.Jit kernel: march and probe all rays, evaluated once. Returns numpy arrays."""
+    lo, hi = box
+    x0, d = dr_points(origins), dr_points(directions)
+    t_box = _box_exit(x0, d, lo, hi)
+    t_end, unfinished = _march(sdf, x0, d, t_box, ray_steps, safety, min_step)
+    best_t, best_u, best_grad_norm = _probe(sdf, x0, d, t_end, criterion, resample, refinements, refine_resample)
     point = x0 + best_t * d
     dr.eval(point, best_u, best_grad_norm, unfinished)
     return (
@@ -195,8 +226,9 @@ def trace_candidates(
     samples: SurfaceSamples,
     criterion: str = "grad_norm",
     ray_steps: int = 128,
-    resample: int = 64,
-    refinements: int = 1,
+    resample: int = 32,
+    refinements: int = 3,
+    refine_resample: int = 8,
     radius: str = "nearest",
     safety: float = 0.8,
     min_step: float | None = None,
@@ -217,8 +249,10 @@ def trace_candidates(
         Points probed on each segment (>= 2); alone (``refinements=0``, the paper's single
         pass) they place the candidate within half the segment length over ``resample``.
     refinements : int
-        Further passes of ``resample`` probes over one probe spacing either side of the best
-        point so far; each divides that error bound by ``resample / 2``.
+        Further passes over one probe spacing either side of the best point so far.
+    refine_resample : int
+        Points probed in each further pass (>= 2); each pass divides the error bound by
+        ``refine_resample / 2``.
     radius : {"nearest", "field"}
         Which radius ``Candidates.radius`` holds (both are returned).
     safety : float
@@ -246,10 +280,10 @@ def trace_candidates(
             f"samples: expected a non-empty SurfaceSamples of the field's dimension {dim}, got "
             f"{len(samples)} samples of dimension {samples.dim}; draw them with sample_surface(sdf)"
         )
-    if ray_steps < 1 or resample < 2 or refinements < 0 or not 0 < safety <= 1:
+    if ray_steps < 1 or resample < 2 or refinements < 0 or refine_resample < 2 or not 0 < safety <= 1:
         raise ValueError(
-            "ray_steps, resample, refinements, safety: expected >= 1, >= 2, >= 0 and in (0, 1], got "
-            f"{ray_steps!r}, {resample!r}, {refinements!r}, {safety!r}"
+            "ray_steps, resample, refinements, refine_resample, safety: expected >= 1, >= 2, >= 0, >= 2 and "
+            f"in (0, 1], got {ray_steps!r}, {resample!r}, {refinements!r}, {refine_resample!r}, {safety!r}"
         )
     lo, hi = samples.box
     min_step = 1e-3 * (hi - lo) / 2 if min_step is None else float(min_step)
@@ -257,8 +291,8 @@ def trace_candidates(
         raise ValueError(f"min_step: expected > 0, got {min_step!r}")
 
     points, u, grad_norm, unfinished = _trace(
-        sdf, samples.points, -samples.normals, samples.box, criterion, ray_steps, resample, refinements, safety,
-        min_step,
+        sdf, samples.points, -samples.normals, samples.box, criterion, ray_steps, resample, refinements,
+        refine_resample, safety, min_step,
     )
     raise_if_nan(np.isnan(u) | np.isnan(grad_norm), "on the inward normal rays")
     if unfinished.any():
@@ -273,8 +307,8 @@ def trace_candidates(
     log.info("candidates: %d of %d rays gave a point inside", inside.sum(), len(samples))
     points = points[inside]
     # Slow where many samples are nearly equidistant from a candidate, as on a medial axis: the
-    # whole sphere for its centre (2 s for 10 000 samples on 2 cores), a ring on a tube (0.16 s).
-    radius_nearest, _ = cKDTree(samples.points).query(points)
+    # whole sphere for its centre (1.2 s for 10 000 samples on 2 cores), a ring on a tube (0.08 s).
+    radius_nearest, _ = cKDTree(samples.points).query(points, workers=-1)
     radius_field = np.abs(u[inside])
     return Candidates(
         points=points,

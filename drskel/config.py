@@ -37,11 +37,11 @@ class FitConfig:
         choices=("sphere", "random"),
     )
     # --- optimisation
-    steps: int = option(1500, "Adam steps")
+    steps: int = option(800, "Adam steps")
     lr: float = option(2e-4, "Adam learning rate at the start")
     lr_final: float = option(2e-5, "learning rate at the last step (cosine decay from lr)")
-    batch_surface: int = option(4096, "input points per step (fixed: Dr.Jit bakes the batch size into kernels)")
-    batch_box: int = option(4096, "uniform points of the box [-1, 1]^d per step (eikonal and TV)")
+    batch_surface: int = option(2048, "input points per step (fixed: Dr.Jit bakes the batch size into kernels)")
+    batch_box: int = option(2048, "uniform points of the box [-1, 1]^d per step (eikonal and TV)")
     learning_points: int = option(1000, "anchor points with a coarse signed distance (the reference uses 1000)")
     # --- loss weights [NS] (effective weights of the reference code)
     w_surface: float = option(1e4, "weight of mean u^2 on the input points [NS: 100 x 100]")
@@ -75,7 +75,7 @@ FIT_PRESETS: dict[str, dict] = {
     # the default: seconds on two cores
     "fast": {},
     # the reference code's batch sizes (25k surface, 25k box) and 10k learning points
-    "paper": dict(steps=4000, batch_surface=25_000, batch_box=25_000, learning_points=10_000, lr=1e-4, lr_final=1e-5),
+    "paper": dict(steps=1000, batch_surface=25_000, batch_box=25_000, learning_points=10_000, lr=1e-4, lr_final=1e-5),
 }
 
 

@@ -122,7 +122,7 @@ def unflatten(spec: FieldSpec, flat) -> Layers:
     pieces, offset = {}, 0
     for name, shape in spec.shapes():
         size = int(np.prod(shape))
-        # Vectors become (1, n) rows: they are broadcast by a rank-1 matmul (see _broadcast_rows).
+        # Vectors become (1, n) rows, broadcast by _BroadcastRows.
         pieces[name] = tensor(dr.gather(type(flat), flat, dr.arange(index, offset, offset + size)), shape if len(shape) == 2 else (1, size))
         offset += size
     return Layers(
@@ -159,14 +159,34 @@ def _activation(spec: FieldSpec, z, second: bool):
     return value, sig, beta * sig * (1.0 - sig) if second else None
 
 
-def _broadcast_rows(ones, row):
-    """(N, 1) ones times a (1, n) parameter row: the row repeated N times.
+class _BroadcastRows(dr.CustomOp):
+    """A (1, n) parameter row repeated ``count`` times, with a deterministic gradient.
 
-    A broadcasting add would be a gather whose gradient is a scatter-add with atomics, summed in
-    a thread-dependent order; as a matmul the gradient is a deterministic GEMM, so a seed gives
-    the same weights at any thread count.
+    Broadcasting by arithmetic is a gather whose gradient is an atomic scatter-add summed in a
+    thread-dependent order (the same seed would give different weights at 2 threads); here the
+    gradient is a column sum in a fixed order.
     """
-    return dr.matmul(ones, row)
+
+    def eval(self, row, count):
+        width = row.shape[1]
+        index = dr.arange(dr.uint32_array_t(type(row.array)), count * width) % width
+        return type(row)(dr.gather(type(row.array), row.array, index), (count, width))
+
+    def forward(self):
+        self.set_grad_out(self.eval(self.grad_in("row"), self.grad_out().shape[0]))
+
+    def backward(self):
+        # The column sum as a (1, N) x (N, n) product: Dr.Jit's axis-0 reduction runs one
+        # sequential loop per column (~90 ms at N = 16k), its GEMM is tiled and parallel.
+        grad = self.grad_out()
+        self.set_grad_in("row", dr.matmul(dr.full(type(grad), 1.0, (1, grad.shape[0])), grad))
+
+    def name(self):
+        return "BroadcastRows"
+
+
+def _broadcast_rows(row, count: int):
+    return dr.custom(_BroadcastRows, row, count)
 
 
 def derivatives(spec: FieldSpec, layers: Layers, x, hess_grad: bool = False) -> FieldValues:
@@ -176,19 +196,17 @@ def derivatives(spec: FieldSpec, layers: Layers, x, hess_grad: bool = False) -> 
     for the recurrences).
     """
     count = x.shape[0]
-    ones = dr.full(type(x), 1.0, (count, 1))
     h = x
     slopes, curvatures = [], []
     for A, b in zip(layers.weights, layers.biases):
-        h, slope, curvature = _activation(spec, dr.matmul(h, A, Bt=True) + _broadcast_rows(ones, b), hess_grad)
+        h, slope, curvature = _activation(spec, dr.matmul(h, A, Bt=True) + _broadcast_rows(b, count), hess_grad)
         slopes.append(slope)
         curvatures.append(curvature)
-    u = dr.matmul(h, layers.out_weight, Bt=True) + _broadcast_rows(ones, layers.out_bias)
-    u = type(u)(u.array, (count,))
-
-    # Broadcast once: it feeds both the reverse and the tangent pass, and a broadcast of a
-    # slice built twice loses gradients in Dr.Jit 1.5.
-    delta = _broadcast_rows(ones, layers.out_weight)
+    # Broadcast once: it feeds the output, the reverse and the tangent pass, and a broadcast
+    # of a slice built twice loses gradients in Dr.Jit 1.5. A row sum is several times faster
+    # than Dr.Jit's GEMM with a single output column.
+    delta = _broadcast_rows(layers.out_weight, count)
+    u = dr.sum(h * delta, axis=1) + type(h)(_broadcast_rows(layers.out_bias, count).array, (count,))
     deltas = []
     for A, slope in zip(reversed(layers.weights), reversed(slopes)):
         deltas.append(delta)

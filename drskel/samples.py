@@ -21,9 +21,14 @@ Two steps, both on any field of the :mod:`drskel.sdf` protocol, in the field's o
        x_i <- x_i - alpha * sum_j exp(-|x_j - x_i|^2 / sigma) * t_ij / |t_ij|
 
    (the weight uses the full distance, the direction only its tangential part), all samples
-   at once (Jacobi), then every sample is re-projected onto ``u = 0`` by the Newton loop of
-   step 1 (the authors use 2 fixed Newton steps and drop samples outside the box; here the
-   same converge-or-drop loop as step 1). The authors' constants, for 3D shapes in
+   at once (Jacobi). The authors then re-project with 2 fixed Newton steps; the move is a
+   fraction of the spacing along the tangent plane, so it leaves the surface by only
+   ``O(alpha^2 curvature)`` and one Newton step brings the sample back to ``O(alpha^4)``:
+   here each iteration is the move, one field evaluation and one Newton step, with the
+   normal of the next iteration taken at the evaluated point (a distance ``O(alpha^2)`` from
+   the sample, a negligible tilt). Samples that leave the box are dropped; after the last
+   iteration the converge-or-drop projection of step 1 puts every sample on ``u = 0`` within
+   ``tol`` with its exact normal. The authors' constants, for 3D shapes in
    ``[-1, 1]^3``: ``K = 3``, 100 iterations, ``alpha = 0.1 sqrt(D / N)``, ``sigma = 16 D / N``
    with ``D = 2 sqrt(3)`` the box diagonal and ``N = 10 000`` the requested sample count
    (``build_neural_skeleton.py``). ``sqrt(D / N)`` stands for the sample spacing on a
@@ -32,9 +37,17 @@ Two steps, both on any field of the :mod:`drskel.sdf` protocol, in the field's o
    step a fraction of the spacing on a 2D curve (spacing ~ length / N), where ``sqrt(D / N)``
    would be several spacings.
 
-The kNN search runs on the CPU (scipy's ``cKDTree``); the displacement is vectorised numpy
-and each re-projection one Dr.Jit kernel, so ``repulsion_iterations`` iterations launch
-``1 + repulsion_iterations`` kernels in all.
+Cost. The field evaluation dominates: the projection loop evaluates it once per Newton step
+(its body holds the network once, which halves the compile time of a neural field), a
+repulsion iteration once per sample. The move, the evaluation and the Newton step of an
+iteration are one Dr.Jit kernel (the same each iteration: compiled once, then a cache hit);
+the kNN search runs on the CPU (scipy's ``cKDTree``, one thread: more threads only compete
+with Dr.Jit's), every iteration: searching every second iteration only roughens the result
+(measured: the coefficient of variation of the nearest-sample distance on a fitted torus
+rises from 0.22 to 0.30).
+Inputs reach Dr.Jit on 64-byte aligned buffers (:func:`dr_points`): Dr.Jit maps a NumPy
+buffer without copying and compiles for its alignment, so that otherwise the kernel's code,
+and with it its cache key, would change from call to call.
 """
 
 from __future__ import annotations
@@ -48,7 +61,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from . import backend
-from .sdf import from_dr_points, to_dr_points
+from .sdf import from_dr_points
 
 log = logging.getLogger(__name__)
 
@@ -73,8 +86,8 @@ class SurfaceSamples:
     residual : numpy.ndarray
         (M,) float64, ``|u|`` at ``points`` (each below ``tol``).
     dropped : int
-        Samples removed because Newton did not converge or left the box (projection and all
-        re-projections together); ``M = count - dropped``.
+        Samples removed because Newton did not converge or left the box (projection,
+        repulsion and final projection together); ``M = count - dropped``.
     count : int
         Points drawn in the box.
     seed : int
@@ -153,6 +166,45 @@ def check_box(box) -> tuple[float, float]:
     return lo, hi
 
 
+#: Byte alignment of the NumPy buffers handed to Dr.Jit (a cache line; Dr.Jit's own allocations).
+ALIGNMENT = 64
+
+
+def aligned_copy(values: np.ndarray, dtype) -> np.ndarray:
+    """A C-contiguous copy of ``values`` as ``dtype`` whose buffer starts on a 64-byte boundary.
+
+    Dr.Jit maps a NumPy buffer without copying and compiles the kernels that read it for its
+    alignment (``align 64`` or ``align 1`` loads), so an arbitrary NumPy allocation makes a
+    new kernel, compiled again (seconds for a neural field), instead of a cache hit.
+    ``dr.copy`` keeps the unaligned mark; an aligned buffer removes the cause.
+    """
+    values = np.asarray(values)
+    dtype = np.dtype(dtype)
+    raw = np.empty(values.size * dtype.itemsize + ALIGNMENT, np.uint8)
+    start = -raw.ctypes.data % ALIGNMENT
+    out = raw[start : start + values.size * dtype.itemsize].view(dtype).reshape(values.shape)
+    out[...] = values
+    return out
+
+
+def dr_points(points: np.ndarray):
+    """(N, dim) array -> Dr.Jit ``ArrayNf`` (float32) of the active backend, on aligned buffers.
+
+    Like :func:`drskel.sdf.to_dr_points`, but the kernels it feeds hit the cache (see
+    :func:`aligned_copy`).
+    """
+    points = np.asarray(points)
+    if points.ndim != 2 or points.shape[1] not in (2, 3):
+        raise ValueError(f"points: expected an (N, 2) or (N, 3) array, got shape {points.shape}")
+    array = backend.current().array_type(points.shape[1])
+    return array(*[aligned_copy(points[:, k], np.float32) for k in range(points.shape[1])])
+
+
+def dr_indices(index: np.ndarray):
+    """(N,) non-negative integers -> Dr.Jit ``UInt32`` on an aligned buffer (see :func:`aligned_copy`)."""
+    return backend.current().ad.UInt32(aligned_copy(index, np.uint32))
+
+
 def inside_box(p, lo: float, hi: float):
     """Per-lane mask: the Dr.Jit point ``p`` lies in ``[lo, hi]^dim``."""
     inside = (p[0] >= lo) & (p[0] <= hi)
@@ -170,35 +222,48 @@ def raise_if_nan(nan: np.ndarray, where: str) -> None:
         )
 
 
+def newton_step(p, u, grad):
+    """The minimal-norm Newton step towards ``u = 0``; zero (not infinite) where ``grad(u)`` vanishes."""
+    return p - grad * (u / dr.maximum(dr.squared_norm(grad), 1e-20))
+
+
 def project(sdf, points: np.ndarray, box: tuple[float, float], newton_steps: int, tol: float) -> Projection:
     """Newton-project (N, dim) points onto ``u = 0``: one symbolic loop, one kernel.
 
     A lane takes at least one step and stops when ``|u| < tol`` (kept), after ``newton_steps``
     steps, when it leaves the box, or when ``u`` is NaN (a NaN compares false). Where
-    ``grad(u)`` vanishes the step is zero rather than infinite, so the lane stalls and is dropped.
+    ``grad(u)`` vanishes the step is zero, so the lane stalls and is dropped. The loop body
+    evaluates, then steps unless converged: the field appears once in the kernel.
     """
     lo, hi = box
-    uint = backend.current().ad.UInt32
-    p = to_dr_points(points)
-    u, grad = sdf.eval_dr(p)
-    start_u = u
-    steps = dr.zeros(uint, points.shape[0])
+    ad = backend.current().ad
+    count = points.shape[0]
+    p = dr_points(points)
+    u, start_u = dr.zeros(ad.Float, count), dr.zeros(ad.Float, count)
+    grad = dr.zeros(type(p), count)
+    evaluations = dr.zeros(ad.UInt32, count)
+    converged = dr.full(ad.Bool, False, count)
 
-    def running(p, u, grad, steps):
-        # At least one step, so that re-projected samples land well below tol, not just under it.
-        unconverged = (dr.abs(u) >= tol) | (steps == 0)
-        return unconverged & (steps < newton_steps) & inside_box(p, lo, hi)
+    def running(p, u, grad, start_u, evaluations, converged):
+        return ~converged & (evaluations <= newton_steps) & inside_box(p, lo, hi)
 
-    def newton_step(p, u, grad, steps):
-        p = p - grad * (u / dr.maximum(dr.squared_norm(grad), 1e-20))
+    def evaluate_and_step(p, u, grad, start_u, evaluations, converged):
         u, grad = sdf.eval_dr(p)
-        return p, u, grad, steps + 1
+        start_u = dr.select(evaluations == 0, u, start_u)
+        # At least one step, so that re-projected samples land well below tol, not just under it.
+        converged = (dr.abs(u) < tol) & (evaluations > 0)
+        # No step after the last evaluation, so that u and grad stay those at p.
+        p = dr.select(~converged & (evaluations < newton_steps), newton_step(p, u, grad), p)
+        return p, u, grad, start_u, evaluations + 1, converged
 
-    p, u, grad, steps = dr.while_loop(
-        state=(p, u, grad, steps), cond=running, body=newton_step, labels=("p", "u", "grad", "steps")
+    p, u, grad, start_u, _, converged = dr.while_loop(
+        state=(p, u, grad, start_u, evaluations, converged),
+        cond=running,
+        body=evaluate_and_step,
+        labels=("p", "u", "grad", "start_u", "evaluations", "converged"),
     )
     inside = inside_box(p, lo, hi)
-    kept = (dr.abs(u) < tol) & inside
+    kept = converged & inside
     dr.eval(p, u, grad, start_u, kept, inside)
     u_np, start_np = np.asarray(u, np.float64), np.asarray(start_u, np.float64)
     grad_np = from_dr_points(grad).astype(np.float64)
@@ -220,28 +285,77 @@ def unit_normals(grad: np.ndarray) -> np.ndarray:
     return grad / np.maximum(length, 1e-30)
 
 
-def repulsion_displacement(
-    points: np.ndarray, normals: np.ndarray, neighbours: int, step: float, sigma: float
-) -> np.ndarray:
-    """The move ``alpha * sum_j w_ij t_ij / |t_ij|`` each sample is pushed *back* by, (N, dim).
+def nearest_neighbours(points: np.ndarray, neighbours: int) -> np.ndarray:
+    """(N, neighbours) int64: the indices of each point's nearest other points."""
+    _, index = cKDTree(points).query(points, k=neighbours + 1)
+    # Column 0 is the point itself (a duplicate there instead gives a zero offset, no push).
+    return index[:, 1:]
 
-    See the module docstring for the formula; ``points`` and ``normals`` are (N, dim).
+
+def _repulsion_iteration(sdf, x, normal, neighbour, step: float, sigma: float, box: tuple[float, float]):
+    """One repulsion move (module docstring) and one Newton step, per lane (symbolic).
+
+    ``x`` and ``normal`` are the samples and their unit normals (Dr.Jit points), ``neighbour``
+    a list of ``K`` index arrays into them. Returns the new points, their unit normals, and
+    the mask of lanes whose field evaluation was in the box (where NaN is an error).
     """
-    distance, index = cKDTree(points).query(points, k=neighbours + 1)
-    # Column 0 is the sample itself (distance 0); a duplicate there instead gives a zero offset.
-    distance, index = distance[:, 1:], index[:, 1:]
-    offset = points[index] - points[:, None, :]  # (N, K, dim)
-    tangential = offset - np.einsum("nkd,nd->nk", offset, normals)[:, :, None] * normals[:, None, :]
-    direction = tangential / np.maximum(np.linalg.norm(tangential, axis=2, keepdims=True), 1e-30)
-    weight = np.exp(-(distance**2) / sigma)
-    return step * np.einsum("nk,nkd->nd", weight, direction)
+    push = dr.zeros(type(x), 1)
+    for index in neighbour:
+        offset = dr.gather(type(x), x, index) - x
+        tangential = offset - dr.dot(offset, normal) * normal
+        push += dr.exp(-dr.squared_norm(offset) / sigma) * tangential / dr.maximum(dr.norm(tangential), 1e-30)
+    moved = x - step * push
+    u, grad = sdf.eval_dr(moved)
+    return newton_step(moved, u, grad), grad / dr.maximum(dr.norm(grad), 1e-30), inside_box(moved, *box)
+
+
+def _iteration_function(sdf, step: float, sigma: float, box: tuple[float, float]):
+    """``(x, normal, neighbour) -> (x, normal, evaluated_inside)``: :func:`_repulsion_iteration` on ``sdf``.
+
+    Recorded once and replayed (``dr.freeze``: no tracing of the field per iteration, 10 ms
+    for a 64 x 6 SIREN) when the field names the Dr.Jit variables its ``eval_dr`` reads
+    besides ``p`` through a method ``dr_state()`` (a recording must receive them as inputs);
+    traced at every call otherwise.
+    """
+
+    def iteration(x, normal, neighbour):
+        return _repulsion_iteration(sdf, x, normal, neighbour, step, sigma, box)
+
+    state = getattr(sdf, "dr_state", None)
+    return iteration if state is None else dr.freeze(iteration, state_fn=lambda *args: state())
+
+
+def _repel(sdf, points, normals, box, iterations: int, neighbours: int, step: float, sigma: float) -> np.ndarray:
+    """``iterations`` repulsion iterations from (M, dim) samples on the surface and their normals.
+
+    Returns the moved points, (M', dim) float64 without those that left the box, one Newton
+    step from ``u = 0`` (not yet re-projected to ``tol``).
+    """
+    iteration = _iteration_function(sdf, step, sigma, box)
+    for _ in range(iterations):
+        if points.shape[0] <= neighbours:
+            raise ValueError(
+                f"neighbours: {points.shape[0]} samples are left, too few for neighbours={neighbours}; "
+                "raise count or newton_steps"
+            )
+        index = nearest_neighbours(points, neighbours)
+        neighbour = [dr_indices(index[:, k]) for k in range(neighbours)]
+        x, normal, evaluated_inside = iteration(dr_points(points), dr_points(normals), neighbour)
+        dr.eval(x, normal, evaluated_inside)
+        points, normals = from_dr_points(x).astype(np.float64), from_dr_points(normal).astype(np.float64)
+        # As in project: a field may be undefined outside the box, so only NaN met inside is an error.
+        nan = np.isnan(points).any(axis=1) | np.isnan(normals).any(axis=1)
+        raise_if_nan(nan & np.asarray(evaluated_inside, bool), "during the repulsion")
+        inside = np.all((points >= box[0]) & (points <= box[1]), axis=1)  # False where NaN
+        points, normals = points[inside], normals[inside]
+    return points
 
 
 def repulsion_constants(dim: int, box: tuple[float, float], count: int) -> tuple[float, float]:
     """Default ``(alpha, sigma)`` for ``count`` samples in ``[lo, hi]^dim`` (module docstring)."""
     diagonal = (box[1] - box[0]) * np.sqrt(dim)
     spacing = (diagonal / count) ** (1.0 / (dim - 1))
-    return STEP_FACTOR * spacing, SIGMA_FACTOR * spacing**2
+    return float(STEP_FACTOR * spacing), float(SIGMA_FACTOR * spacing**2)
 
 
 def _check_surface_found(projection: Projection, box, dim: int, newton_steps: int, tol: float) -> None:
@@ -338,17 +452,11 @@ def sample_surface(
     log.info("projection: %d of %d points on u = 0 (%d dropped)", points.shape[0], count, count - points.shape[0])
 
     iterations = repulsion_iterations if repulsion else 0
-    for _ in range(iterations):
-        if points.shape[0] <= neighbours:
-            raise ValueError(
-                f"neighbours: {points.shape[0]} samples are left, too few for neighbours={neighbours}; "
-                "raise count or newton_steps"
-            )
-        moved = points - repulsion_displacement(points, unit_normals(grad), neighbours, step, sigma)
-        projection = project(sdf, moved, box, newton_steps, tol)
-        raise_if_nan(projection.nan, "re-projection during the repulsion")
-        points, grad, u = (a[projection.kept] for a in (projection.points, projection.grad, projection.u))
     if iterations:
+        moved = _repel(sdf, points, unit_normals(grad), box, iterations, neighbours, step, sigma)
+        projection = project(sdf, moved, box, newton_steps, tol)
+        raise_if_nan(projection.nan, "re-projection after the repulsion")
+        points, grad, u = (a[projection.kept] for a in (projection.points, projection.grad, projection.u))
         log.info("repulsion: %d iterations, %d samples left", iterations, points.shape[0])
 
     return SurfaceSamples(
