@@ -186,6 +186,27 @@ class Backend:
 
 _CURRENT: Backend | None = None
 
+ALIGNMENT = 64
+
+
+def aligned_copy(values, dtype):
+    """A C-contiguous copy of ``values`` as ``dtype`` whose buffer starts on a 64-byte boundary.
+
+    Dr.Jit maps a NumPy buffer without copying and compiles the kernels that read it for its
+    alignment (``align 64`` or ``align 1`` loads), so an arbitrary NumPy allocation makes a
+    new kernel, compiled again (seconds for a neural field), instead of a cache hit. Every
+    array handed to Dr.Jit goes through here.
+    """
+    import numpy as np
+
+    values = np.asarray(values)
+    dtype = np.dtype(dtype)
+    raw = np.empty(values.size * dtype.itemsize + ALIGNMENT, np.uint8)
+    start = -raw.ctypes.data % ALIGNMENT
+    out = raw[start : start + values.size * dtype.itemsize].view(dtype).reshape(values.shape)
+    out[...] = values
+    return out
+
 BACKENDS = ("auto", "llvm", "cuda")
 
 

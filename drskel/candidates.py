@@ -45,8 +45,8 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from . import backend
-from .samples import SurfaceSamples, dr_points, field_dim, raise_if_nan
-from .sdf import from_dr_points
+from .samples import SurfaceSamples, field_dim, raise_if_nan
+from .sdf import from_dr_points, to_dr_points
 
 log = logging.getLogger(__name__)
 
@@ -207,7 +207,7 @@ def _trace(sdf, origins, directions, box, criterion, ray_steps, resample, refine
            min_step):
     """The Dr.Jit kernel: march and probe all rays, evaluated once. Returns numpy arrays."""
     lo, hi = box
-    x0, d = dr_points(origins), dr_points(directions)
+    x0, d = to_dr_points(origins), to_dr_points(directions)
     t_box = _box_exit(x0, d, lo, hi)
     t_end, unfinished = _march(sdf, x0, d, t_box, ray_steps, safety, min_step)
     best_t, best_u, best_grad_norm = _probe(sdf, x0, d, t_end, criterion, resample, refinements, refine_resample)

@@ -295,12 +295,17 @@ class NeuralField:
         dtype = np.float64 if double else np.float32
         tensor = backend.current().tensor_type(double)
         flat = backend.current().float_type(double)(self.params.astype(dtype))
-        result = derivatives(self.spec, unflatten(self.spec, flat), tensor(points.astype(dtype)), hess_grad)
+        result = derivatives(self.spec, unflatten(self.spec, flat), tensor(backend.aligned_copy(points, dtype)), hess_grad)
         return FieldValues(*[None if v is None else v.numpy().astype(np.float64) for v in result])
 
     def eval_dr(self, p):
         """Per-lane u and grad u (the :mod:`drskel.sdf` protocol), via cooperative vectors."""
         return _coop_eval(self, p)
+
+    def dr_state(self):
+        """The Dr.Jit arrays :meth:`eval_dr` reads besides ``p`` (the packed weights), for ``dr.freeze``."""
+        mats, biases, _, _ = _coop_layers(self)
+        return mats, biases
 
     def save(self, path: str | Path, extra: dict | None = None) -> None:
         """Write ``field.npz``: parameters, architecture and normalisation."""

@@ -61,7 +61,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from . import backend
-from .sdf import from_dr_points
+from .sdf import from_dr_points, to_dr_points
 
 log = logging.getLogger(__name__)
 
@@ -167,42 +167,9 @@ def check_box(box) -> tuple[float, float]:
 
 
 #: Byte alignment of the NumPy buffers handed to Dr.Jit (a cache line; Dr.Jit's own allocations).
-ALIGNMENT = 64
-
-
-def aligned_copy(values: np.ndarray, dtype) -> np.ndarray:
-    """A C-contiguous copy of ``values`` as ``dtype`` whose buffer starts on a 64-byte boundary.
-
-    Dr.Jit maps a NumPy buffer without copying and compiles the kernels that read it for its
-    alignment (``align 64`` or ``align 1`` loads), so an arbitrary NumPy allocation makes a
-    new kernel, compiled again (seconds for a neural field), instead of a cache hit.
-    ``dr.copy`` keeps the unaligned mark; an aligned buffer removes the cause.
-    """
-    values = np.asarray(values)
-    dtype = np.dtype(dtype)
-    raw = np.empty(values.size * dtype.itemsize + ALIGNMENT, np.uint8)
-    start = -raw.ctypes.data % ALIGNMENT
-    out = raw[start : start + values.size * dtype.itemsize].view(dtype).reshape(values.shape)
-    out[...] = values
-    return out
-
-
-def dr_points(points: np.ndarray):
-    """(N, dim) array -> Dr.Jit ``ArrayNf`` (float32) of the active backend, on aligned buffers.
-
-    Like :func:`drskel.sdf.to_dr_points`, but the kernels it feeds hit the cache (see
-    :func:`aligned_copy`).
-    """
-    points = np.asarray(points)
-    if points.ndim != 2 or points.shape[1] not in (2, 3):
-        raise ValueError(f"points: expected an (N, 2) or (N, 3) array, got shape {points.shape}")
-    array = backend.current().array_type(points.shape[1])
-    return array(*[aligned_copy(points[:, k], np.float32) for k in range(points.shape[1])])
-
-
 def dr_indices(index: np.ndarray):
-    """(N,) non-negative integers -> Dr.Jit ``UInt32`` on an aligned buffer (see :func:`aligned_copy`)."""
-    return backend.current().ad.UInt32(aligned_copy(index, np.uint32))
+    """(N,) non-negative integers -> Dr.Jit ``UInt32`` on an aligned buffer (see :func:`drskel.backend.aligned_copy`)."""
+    return backend.current().ad.UInt32(backend.aligned_copy(index, np.uint32))
 
 
 def inside_box(p, lo: float, hi: float):
@@ -238,7 +205,7 @@ def project(sdf, points: np.ndarray, box: tuple[float, float], newton_steps: int
     lo, hi = box
     ad = backend.current().ad
     count = points.shape[0]
-    p = dr_points(points)
+    p = to_dr_points(points)
     u, start_u = dr.zeros(ad.Float, count), dr.zeros(ad.Float, count)
     grad = dr.zeros(type(p), count)
     evaluations = dr.zeros(ad.UInt32, count)
@@ -340,7 +307,7 @@ def _repel(sdf, points, normals, box, iterations: int, neighbours: int, step: fl
             )
         index = nearest_neighbours(points, neighbours)
         neighbour = [dr_indices(index[:, k]) for k in range(neighbours)]
-        x, normal, evaluated_inside = iteration(dr_points(points), dr_points(normals), neighbour)
+        x, normal, evaluated_inside = iteration(to_dr_points(points), to_dr_points(normals), neighbour)
         dr.eval(x, normal, evaluated_inside)
         points, normals = from_dr_points(x).astype(np.float64), from_dr_points(normal).astype(np.float64)
         # As in project: a field may be undefined outside the box, so only NaN met inside is an error.

@@ -6,7 +6,10 @@ A field is any object with
 * ``eval_dr(p) -> (u, grad)`` -- Dr.Jit, per lane: ``p`` is an ``Array2f``/``Array3f``
   of the active backend, ``u`` a ``Float``, ``grad`` the same array type as ``p``.
   It must be traceable inside ``dr.while_loop`` (no evaluation, no Python branching
-  on values), which is how sampling and tracing run it as one kernel.
+  on values), which is how sampling and tracing run it as one kernel;
+* optionally ``dr_state()`` -- the Dr.Jit arrays ``eval_dr`` reads besides ``p`` (a
+  network's weights), so that a loop body can be recorded once with ``dr.freeze`` and
+  replayed instead of traced again every iteration.
 
 Coordinates are the field's own frame (for a fitted field: the normalised box
 ``[-1, 1]^dim``). Negative inside, positive outside.
@@ -41,7 +44,7 @@ def to_dr_points(points: np.ndarray, double: bool = False):
         raise ValueError(f"points: expected an (N, 2) or (N, 3) array, got shape {points.shape}")
     array = backend.current().array_type(points.shape[1], double)
     dtype = np.float64 if double else np.float32
-    return array(*[np.ascontiguousarray(points[:, k], dtype=dtype) for k in range(points.shape[1])])
+    return array(*[backend.aligned_copy(points[:, k], dtype) for k in range(points.shape[1])])
 
 
 def from_dr_points(p) -> np.ndarray:

@@ -206,8 +206,11 @@ def fit_field(
     spec = spec_of(config, dim)
     rng = np.random.default_rng(config.seed)
     anchors = losses.learning_points(cloud.points, cloud.normals, config.learning_points, seed=config.seed + 1)
+    def tensor(values):
+        return T(backend.aligned_copy(values, np.float32))
+
     anchor_points, anchor_distance, anchor_direction = (
-        T(a.astype(np.float32)) for a in (anchors.points, anchors.distance, anchors.direction)
+        tensor(a) for a in (anchors.points, anchors.distance, anchors.direction)
     )
     surface_points = cloud.points.astype(np.float32)
     surface_normals = cloud.normals.astype(np.float32)
@@ -215,9 +218,9 @@ def fit_field(
     opt = dr.opt.Adam(lr=config.lr)
     start, history = 0, []
     if resume is None:
-        opt["params"] = F(initial_params(spec, config).astype(np.float32))
+        opt["params"] = F(backend.aligned_copy(initial_params(spec, config), np.float32))
     else:
-        opt["params"] = F(resume.params.astype(np.float32))
+        opt["params"] = F(backend.aligned_copy(resume.params, np.float32))
         value, promoted, lr, _ = opt.state["params"]
         t, m, v = resume.adam
         opt.state["params"] = (value, promoted, lr, (be.ad.UInt32(t), F(m.astype(np.float32)), F(v.astype(np.float32)), None))
@@ -236,8 +239,9 @@ def fit_field(
             weights = losses.weights_at(config, step)
             lr = lr_at(config, step)
             rows = rng.integers(0, len(surface_points), config.batch_surface)
-            box = rng.uniform(-1.0, 1.0, (config.batch_box, dim)).astype(np.float32)
-            batch = Batch(T(surface_points[rows]), T(surface_normals[rows]), T(box), anchor_points, anchor_distance, anchor_direction)
+            box = rng.uniform(-1.0, 1.0, (config.batch_box, dim))
+            batch = Batch(tensor(surface_points[rows]), tensor(surface_normals[rows]), tensor(box), anchor_points,
+                          anchor_distance, anchor_direction)
             total, terms = step_loss(spec, unflatten(spec, opt["params"]), batch, weights)
             dr.schedule(total, terms)  # evaluated with the forward pass, read back below
             dr.backward(total)
@@ -275,11 +279,11 @@ def pretrain_sphere(spec: FieldSpec, seed: int = 0, steps: int = 3000, batch: in
     F, T = be.float_type(), be.tensor_type()
     rng = np.random.default_rng(seed)
     opt = dr.opt.Adam(lr=lr)
-    opt["params"] = F(init_params(spec, seed).astype(np.float32))
+    opt["params"] = F(backend.aligned_copy(init_params(spec, seed), np.float32))
     for _ in range(steps):
         x = rng.uniform(-1.0, 1.0, (batch, spec.dim))
-        values = derivatives(spec, unflatten(spec, opt["params"]), T(x.astype(np.float32)))
-        target = T((np.linalg.norm(x, axis=1) - SPHERE_RADIUS).astype(np.float32))
+        values = derivatives(spec, unflatten(spec, opt["params"]), T(backend.aligned_copy(x, np.float32)))
+        target = T(backend.aligned_copy(np.linalg.norm(x, axis=1) - SPHERE_RADIUS, np.float32))
         dr.backward(10.0 * losses.learning_value(values, target) + losses.eikonal(values))
         opt.step()
     return np.asarray(opt["params"], dtype=np.float64)

@@ -93,10 +93,8 @@ def test_torus_candidates_on_the_core_circle_with_the_tube_radius():
 
 
 def test_union_of_capsules_candidates_on_the_branches_and_at_the_junction():
-    branches = [((0, 0, 0), (0.6, 0, 0)), ((0, 0, 0), (-0.3, 0.5, 0)), ((0, 0, 0), (-0.3, -0.5, 0.2))]
-    field = sdf.Union(tuple(sdf.Capsule(a, b, 0.15) for a, b in branches))
-    _, c = candidates_of(field, count=4000, criterion="depth")
-    distance = np.array([segment_distance(c.points, a, b) for a, b in branches])
+    _, c = candidates_of(TRIPOD, count=4000, criterion="depth")
+    distance = np.array([segment_distance(c.points, a, b) for a, b in BRANCHES])
     assert distance.min(axis=0).max() < 1e-3
     assert np.abs(c.radius_field - 0.15).max() < 1e-3
     nearest_branch = distance.argmin(axis=0)
@@ -166,10 +164,69 @@ def test_refinement_sharpens_the_candidates():
     samples = sample_surface(field, 1000, repulsion=False)
     errors = [
         torus_core_distance(trace_candidates(field, samples, criterion="depth", refinements=n).points, field).max()
-        for n in (0, 1)
+        for n in (0, 1, 3)
     ]
-    # One pass: within half a probe spacing (segment 0.3 / 64 / 2 = 2.3e-3); a refinement divides it by 32.
-    assert errors[0] < 2.5e-3 and errors[1] < 1e-4
+    # One pass: within half a probe spacing (segment 0.3 / 32 / 2 = 4.7e-3); each refinement of 8
+    # probes divides it by 4, so the default 3 reach 7e-5 (as 64 + 64 probes did).
+    assert errors[0] < 5e-3 and errors[1] < 1.3e-3 and errors[2] < 1e-4
+
+
+def dense_probe(field, samples, criterion, probes=4096):
+    """Brute force: per sample, the best of ``probes`` evenly spaced points on its inward segment.
+
+    The segment ends at the first of ``probes`` points between the sample and the box wall
+    where ``u > 0``; it is then probed ``probes`` times. Returns points (M, dim), u (M,) and
+    ``|grad u|`` (M,) as numpy.
+    """
+    origins, d = samples.points, -samples.normals
+    lo, hi = samples.box
+    along = np.abs(d) > 1e-12
+    wall = np.where(d > 0, hi, lo)
+    t_box = np.min(np.where(along, (wall - origins) / np.where(along, d, 1.0), np.inf), axis=1)
+    fraction = (np.arange(probes) + 0.5) / probes
+
+    def along_rays(t_max):
+        t = fraction[None, :] * t_max[:, None]
+        u, grad = sdf.evaluate(field, (origins[:, None, :] + t[:, :, None] * d[:, None, :]).reshape(-1, samples.dim))
+        return t, u.reshape(t.shape), np.linalg.norm(grad, axis=1).reshape(t.shape)
+
+    t, u, _ = along_rays(t_box)
+    outside = u > 0
+    rows = np.arange(len(t))
+    t, u, grad_norm = along_rays(t[rows, np.where(outside.any(axis=1), outside.argmax(axis=1), probes - 1)])
+    best = np.where(u <= 0, grad_norm if criterion == "grad_norm" else u, np.inf).argmin(axis=1)
+    return origins + t[rows, best][:, None] * d, u[rows, best], grad_norm[rows, best]
+
+
+BRANCHES = [((0, 0, 0), (0.6, 0, 0)), ((0, 0, 0), (-0.3, 0.5, 0)), ((0, 0, 0), (-0.3, -0.5, 0.2))]
+TRIPOD = sdf.Union(tuple(sdf.Capsule(a, b, 0.15) for a, b in BRANCHES))
+
+
+@pytest.mark.parametrize(
+    "field, criterion",
+    [
+        (SoftCore(sdf.Torus(0.5, 0.15), 0.15), "grad_norm"),
+        (SoftCore(TRIPOD, 0.15), "grad_norm"),
+        (SoftCore(sdf.Sphere((0.1, 0.2), 0.5), 0.5), "grad_norm"),
+        (TRIPOD, "depth"),
+    ],
+    ids=["soft_torus", "soft_tripod", "soft_disk_2d", "tripod_depth"],
+)
+def test_the_search_finds_what_dense_probing_finds(field, criterion):
+    # 32 probes, then 3 x 8 around the best, against 4096 + 4096 per ray. Near the tripod's
+    # junction a ray passes close to a second branch (a second, shallower dip of |grad u|): the
+    # first pass must pick the deeper one. Measured: positions within 2.5e-4, keys within 1.5e-3
+    # (|grad u|) and 7e-5 (u).
+    samples = sample_surface(field, 600, seed=0, repulsion=False)
+    dense_points, dense_u, dense_grad_norm = dense_probe(field, samples, criterion)
+    c = trace_candidates(field, samples, criterion=criterion)
+    assert np.array_equal(c.source, np.flatnonzero(dense_u < 0))
+    assert np.linalg.norm(c.points - dense_points[c.source], axis=1).max() < 5e-4
+    if criterion == "grad_norm":
+        assert (c.grad_norm - dense_grad_norm[c.source]).max() < 3e-3  # a missed dip would be ~1
+    else:
+        # An exact SDF is V-shaped across the axis: u is off by the position error.
+        assert (-c.radius_field - dense_u[c.source]).max() < 2e-4
 
 
 def make_candidates(points, grad_norm=None):

@@ -8,8 +8,14 @@ import numpy as np
 import pytest
 from scipy.spatial import cKDTree
 
-from drskel import sdf
-from drskel.samples import SurfaceSamples, repulsion_constants, sample_surface
+from drskel import backend, sdf
+from drskel.backend import ALIGNMENT, aligned_copy
+from drskel.samples import (
+    SurfaceSamples,
+    project,
+    repulsion_constants,
+    sample_surface,
+)
 
 TORUS = sdf.Torus(0.5, 0.15)
 SPHERE = sdf.Sphere((0.1, -0.2, 0.05), 0.5)
@@ -112,12 +118,86 @@ def test_repulsion_constants_are_the_authors_in_3d():
     assert sigma == pytest.approx(16 * diagonal / 10_000)
 
 
-def test_one_kernel_per_projection():
+def jit_kernels(function, *args, **kwargs):
+    """The JIT kernels that ``function(*args, **kwargs)`` launched (kernel-history entries)."""
     with dr.scoped_set_flag(dr.JitFlag.KernelHistory):
         dr.kernel_history_clear()
-        sample_surface(TORUS, 300, seed=5, repulsion_iterations=3)
-        kernels = [k for k in dr.kernel_history() if k["type"] == dr.KernelType.JIT]
-    assert len(kernels) == 1 + 3
+        function(*args, **kwargs)
+        return [k for k in dr.kernel_history() if k["type"] == dr.KernelType.JIT]
+
+
+def test_one_kernel_per_projection_and_per_iteration_each_compiled_once():
+    kernels = jit_kernels(sample_surface, TORUS, 300, seed=5, repulsion_iterations=3)
+    # Projection, 3 repulsion iterations, final projection: two distinct kernels in all.
+    assert len(kernels) == 1 + 3 + 1
+    hashes = [k["hash"] for k in kernels]
+    assert hashes[0] == hashes[4] and hashes[1] == hashes[2] == hashes[3] and hashes[0] != hashes[1]
+    assert all(k["cache_hit"] for k in kernels[2:])
+
+
+def test_kernels_do_not_depend_on_the_alignment_of_numpy_buffers():
+    # Dr.Jit maps NumPy buffers without copying and compiles for their alignment; to_dr_points copies
+    # onto aligned buffers, so a shifted buffer gives the same kernel (a cache hit, not a compile).
+    points = np.random.default_rng(0).uniform(-1, 1, (1000, 3)).astype(np.float32)
+    raw = np.empty(points.size * 4 + 64, np.uint8)
+    offset = (-raw.ctypes.data % 64) + 4
+    shifted = raw[offset : offset + points.size * 4].view(np.float32).reshape(points.shape)
+    shifted[...] = points
+    hashes = [jit_kernels(project, SPHERE, p, (-1.0, 1.0), 32, 1e-5)[0]["hash"] for p in (points, shifted)]
+    assert hashes[0] == hashes[1]
+    assert aligned_copy(shifted, np.float32).ctypes.data % ALIGNMENT == 0
+    assert np.array_equal(aligned_copy(shifted, np.float32), points)
+
+
+#: eval_dr calls per field name (outside the fields: dr.freeze watches their attributes for changes).
+TRACES: dict = {}
+
+
+@dataclasses.dataclass(frozen=True)
+class LearnedSphere:
+    """A sphere whose centre is a Dr.Jit variable, as a fitted field's weights are: it names it in dr_state."""
+
+    name: str
+    centre: object
+    radius: float = 0.5
+    dim: int = 3
+
+    def eval_dr(self, p):
+        TRACES[self.name] = TRACES.get(self.name, 0) + 1
+        return sdf.Sphere((0.0, 0.0, 0.0), self.radius).eval_dr(p - self.centre)
+
+    def dr_state(self):
+        return self.centre
+
+
+@dataclasses.dataclass(frozen=True)
+class HiddenStateSphere(LearnedSphere):
+    """The same field without dr_state: the repulsion traces it at every iteration."""
+
+    dr_state = None
+
+
+def test_repulsion_is_recorded_once_for_a_field_with_dr_state():
+    # The sphere sticks out of the box at x = 1: samples leave it during the repulsion, so the
+    # recording is replayed on fewer and fewer lanes.
+    centre = backend.current().array_type(3)(0.7, 0.0, 0.0)
+    frozen, traced = LearnedSphere("frozen", centre), HiddenStateSphere("traced", centre)
+    a, b = (sample_surface(field, 500, seed=3, repulsion_iterations=10) for field in (frozen, traced))
+    for name in ("points", "normals", "residual", "dropped"):
+        assert np.array_equal(getattr(a, name), getattr(b, name))
+    # Projection, repulsion (recorded once, replayed 9 times), final projection; traced: 1 + 10 + 1.
+    assert (TRACES["frozen"], TRACES["traced"]) == (3, 12)
+    assert a.dropped > sample_surface(traced, 500, seed=3, repulsion=False).dropped
+    assert np.abs(np.linalg.norm(a.points - np.array([0.7, 0.0, 0.0]), axis=1) - 0.5).max() < 1e-5
+
+
+def test_one_newton_step_per_iteration_keeps_the_samples_on_the_surface():
+    # The repulsion moves samples along the tangent plane and takes one Newton step per iteration;
+    # the final projection then takes them to tol. Measured max |u| before it: 2e-7 on this torus.
+    s = sample_surface(TORUS, 2000, seed=9, repulsion_iterations=20)
+    assert s.dropped == 0 and s.residual.max() < s.tol
+    u, _ = sdf.evaluate(TORUS, s.points)
+    assert np.abs(u).max() < 1e-5
 
 
 @dataclasses.dataclass(frozen=True)
