@@ -210,8 +210,12 @@ def aligned_copy(values, dtype):
 BACKENDS = ("auto", "llvm", "cuda")
 
 
-def _llvm_error(detail: str) -> RuntimeError:
-    return RuntimeError(f"{detail} {LLVM_HELP}")
+class BackendError(RuntimeError):
+    """The requested Dr.Jit backend cannot run here; the message says what to install or choose."""
+
+
+def _llvm_error(detail: str) -> BackendError:
+    return BackendError(f"{detail} {LLVM_HELP}")
 
 
 def _check_llvm(dr) -> Path:
@@ -250,7 +254,7 @@ def init(backend: str = "auto", threads: int | None = None) -> Backend:
     if backend == "auto":
         name = "cuda" if dr.has_backend(dr.JitBackend.CUDA) else "llvm"
     if name == "cuda" and not dr.has_backend(dr.JitBackend.CUDA):
-        raise RuntimeError("backend='cuda' was asked for but Dr.Jit finds no usable CUDA device; use --backend llvm.")
+        raise BackendError("backend='cuda' was asked for but Dr.Jit finds no usable CUDA device; use --backend llvm.")
     libllvm = _check_llvm(dr) if name == "llvm" else None
     if threads is not None:
         dr.set_thread_count(threads)

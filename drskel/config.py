@@ -12,6 +12,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
+import logging
 import types
 import typing
 from pathlib import Path
@@ -145,6 +146,23 @@ def add_arguments(parser: argparse.ArgumentParser, cls: type, group: str | None 
             target.add_argument(
                 flag, dest=dest, type=kind, default=None, choices=field.metadata.get("choices"), help=help_text
             )
+
+
+def add_runtime_arguments(parser: argparse.ArgumentParser) -> None:
+    """The options every command shares: backend, threads, log level."""
+    from . import backend
+
+    parser.add_argument("--backend", choices=backend.BACKENDS, default="auto", help="Dr.Jit backend (auto: CUDA if present, else LLVM)")
+    parser.add_argument("--threads", type=int, default=None, help="LLVM worker threads (default: all cores)")
+    parser.add_argument("--log-level", default="INFO", choices=("DEBUG", "INFO", "WARNING", "ERROR"))
+
+
+def start(args: argparse.Namespace):
+    """Set up logging and the backend from the runtime options; returns the active backend."""
+    from . import backend
+
+    logging.basicConfig(level=args.log_level, format="%(levelname)s %(name)s: %(message)s")
+    return backend.init(args.backend, args.threads)
 
 
 def overrides_from(args: argparse.Namespace, cls: type, prefix: str = "") -> dict:

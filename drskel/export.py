@@ -137,6 +137,12 @@ def _xyz(points: np.ndarray) -> list[_PlyProperty]:
     return [_PlyProperty(axis, "float", column) for axis, column in zip("xyz", _xyz_columns(points))]
 
 
+def _checked_skeleton(vertices, radii, edges, triangles):
+    vertices = as_points(vertices, "vertices")
+    return (vertices, as_radii(radii, len(vertices)), as_cells(edges, 2, len(vertices), "edges"),
+            as_cells(triangles, 3, len(vertices), "triangles"))
+
+
 def write_skeleton_ply(path, vertices, radii, edges, triangles) -> None:
     """Write a skeleton as a binary PLY: vertices with radius, edges, triangular faces.
 
@@ -148,10 +154,7 @@ def write_skeleton_ply(path, vertices, radii, edges, triangles) -> None:
     edges : array_like, shape (e, 2), int, 0-based
     triangles : array_like, shape (t, 3), int, 0-based
     """
-    vertices = as_points(vertices, "vertices")
-    radii = as_radii(radii, len(vertices))
-    edges = as_cells(edges, 2, len(vertices), "edges")
-    triangles = as_cells(triangles, 3, len(vertices), "triangles")
+    vertices, radii, edges, triangles = _checked_skeleton(vertices, radii, edges, triangles)
     _write_ply(path, [
         ("vertex", _xyz(vertices) + [_PlyProperty("radius", "float", radii)]),
         ("edge", [_PlyProperty("vertex1", "int", edges[:, 0]), _PlyProperty("vertex2", "int", edges[:, 1])]),
@@ -342,10 +345,7 @@ def write_skeleton_obj(path, vertices, radii, edges, triangles) -> None:
     edges : array_like, shape (e, 2), int, 0-based
     triangles : array_like, shape (t, 3), int, 0-based
     """
-    vertices = as_points(vertices, "vertices")
-    radii = as_radii(radii, len(vertices))
-    edges = as_cells(edges, 2, len(vertices), "edges")
-    triangles = as_cells(triangles, 3, len(vertices), "triangles")
+    vertices, radii, edges, triangles = _checked_skeleton(vertices, radii, edges, triangles)
     xyz = np.column_stack(_xyz_columns(vertices)).tolist()
     with atomic_write(path, "w") as handle:
         handle.write(f"# drskel skeleton ({vertices.shape[1]}D): v x y z radius, l / f 1-based\n")

@@ -12,8 +12,16 @@ import sys
 import time
 from pathlib import Path
 
-from . import backend
-from .config import FIT_PRESETS, FitConfig, SkeletonConfig, add_arguments, overrides_from, preset
+from .config import (
+    FIT_PRESETS,
+    FitConfig,
+    SkeletonConfig,
+    add_arguments,
+    add_runtime_arguments,
+    overrides_from,
+    preset,
+    start,
+)
 
 log = logging.getLogger("drskel.fit")
 
@@ -55,11 +63,9 @@ def build_parser() -> argparse.ArgumentParser:
                         "omitted: the built-in analytic torus demo")
     parser.add_argument("--out", type=Path, default=None, help="output folder (default: out/<input name>)")
     parser.add_argument("--preset", choices=sorted(FIT_PRESETS), default="fast", help="named settings (default: fast)")
-    parser.add_argument("--backend", choices=backend.BACKENDS, default="auto", help="Dr.Jit backend (auto: CUDA if present, else LLVM)")
-    parser.add_argument("--threads", type=int, default=None, help="LLVM worker threads (default: all cores)")
     parser.add_argument("--fit-only", action="store_true", help="stop after the fit (no skeleton)")
     parser.add_argument("--resume", type=Path, default=None, help="checkpoint.npz of an interrupted fit to continue")
-    parser.add_argument("--log-level", default="INFO", choices=("DEBUG", "INFO", "WARNING", "ERROR"))
+    add_runtime_arguments(parser)
     add_arguments(parser, FitConfig, "field fit")
     add_arguments(parser, SkeletonConfig, "skeleton", prefix="skeleton-")
     return parser
@@ -68,8 +74,8 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
-    logging.basicConfig(level=args.log_level, format="%(levelname)s %(name)s: %(message)s")
     # Imported here so that --help works without starting Dr.Jit.
+    from .backend import BackendError
     from .input import InputError
     from .pipeline import pipeline
     from .shapes import torus_cloud
@@ -82,10 +88,10 @@ def main(argv: list[str] | None = None) -> int:
         name = Path(args.input).stem if args.input is not None else "torus_demo"
         out = args.out if args.out is not None else Path("out") / name
         resume = Checkpoint.load(args.resume) if args.resume is not None else None
-        backend.init(args.backend, args.threads)
+        start(args)
         result = pipeline(source, config, skeleton_config, out, fit_only=args.fit_only,
                           callback=Progress(config.steps), resume=resume)
-    except (InputError, ValueError, FloatingPointError) as error:
+    except (InputError, ValueError, FloatingPointError, BackendError) as error:
         parser.exit(2, f"{parser.prog}: error: {error}\n")
     if result.fit.checkpoint is not None:
         log.warning("continue with: python -m drskel.fit %s --out %s --resume %s",

@@ -70,6 +70,13 @@ class HausdorffResult:
     symmetric: float
 
 
+def _both_ways(a, b) -> tuple[np.ndarray, np.ndarray]:
+    """Nearest distances from every point of ``a`` to ``b`` and from ``b`` to ``a``."""
+    a = _nonempty_points(a, "a")
+    b = _nonempty_points(b, "b", a.shape[1])
+    return nearest_distances(a, b), nearest_distances(b, a)
+
+
 def hausdorff(a, b) -> HausdorffResult:
     """One-sided and symmetric Hausdorff distances between two point sets.
 
@@ -82,10 +89,8 @@ def hausdorff(a, b) -> HausdorffResult:
     -------
     HausdorffResult
     """
-    a = _nonempty_points(a, "a")
-    b = _nonempty_points(b, "b", a.shape[1])
-    a_to_b = float(nearest_distances(a, b).max())
-    b_to_a = float(nearest_distances(b, a).max())
+    forward, backward = _both_ways(a, b)
+    a_to_b, b_to_a = float(forward.max()), float(backward.max())
     return HausdorffResult(a_to_b=a_to_b, b_to_a=b_to_a, symmetric=max(a_to_b, b_to_a))
 
 
@@ -106,9 +111,8 @@ def chamfer(a, b) -> float:
     -------
     float
     """
-    a = _nonempty_points(a, "a")
-    b = _nonempty_points(b, "b", a.shape[1])
-    return 0.5 * float(nearest_distances(a, b).mean() + nearest_distances(b, a).mean())
+    forward, backward = _both_ways(a, b)
+    return 0.5 * float(forward.mean() + backward.mean())
 
 
 def bbox_diagonal(points) -> float:

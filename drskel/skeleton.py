@@ -19,9 +19,9 @@ from pathlib import Path
 
 import numpy as np
 
-from . import backend
+from .backend import BackendError
 from .candidates import Candidates, merge_candidates, trace_candidates
-from .config import SkeletonConfig, add_arguments, overrides_from, write_config
+from .config import SkeletonConfig, add_arguments, add_runtime_arguments, overrides_from, start, write_config
 from .export import write_json, write_points_ply, write_skeleton_obj, write_skeleton_ply
 from .input import Normalization
 from .meshing import SkeletalMesh, skeletal_mesh
@@ -172,9 +172,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     parser.add_argument("field", type=Path, help="field.npz written by python -m drskel.fit")
     parser.add_argument("--out", type=Path, default=None, help="output folder (default: the field's folder)")
-    parser.add_argument("--backend", choices=backend.BACKENDS, default="auto", help="Dr.Jit backend")
-    parser.add_argument("--threads", type=int, default=None, help="LLVM worker threads (default: all cores)")
-    parser.add_argument("--log-level", default="INFO", choices=("DEBUG", "INFO", "WARNING", "ERROR"))
+    add_runtime_arguments(parser)
     add_arguments(parser, SkeletonConfig, "skeleton")
     return parser
 
@@ -182,15 +180,14 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
-    logging.basicConfig(level=args.log_level, format="%(levelname)s %(name)s: %(message)s")
     from .field import load_field
 
     try:
         config = SkeletonConfig(**overrides_from(args, SkeletonConfig))
-        backend.init(args.backend, args.threads)
+        start(args)
         field = load_field(args.field)
         skeleton = extract_skeleton(field, config)
-    except ValueError as error:
+    except (ValueError, BackendError) as error:
         parser.exit(2, f"{parser.prog}: error: {error}\n")
     out = args.out if args.out is not None else args.field.parent
     write_skeleton(out, skeleton, field.normalization)

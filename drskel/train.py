@@ -39,10 +39,14 @@ def spec_of(config: FitConfig, dim: int) -> FieldSpec:
     return FieldSpec(dim=dim, width=config.width, depth=config.depth, activation=config.activation, omega0=config.omega0)
 
 
+def cosine_lr(step: int, steps: int, lr: float, lr_final: float) -> float:
+    """Cosine decay from ``lr`` at step 0 to ``lr_final`` at the last of ``steps``."""
+    progress = step / max(steps - 1, 1)
+    return lr_final + 0.5 * (lr - lr_final) * (1.0 + math.cos(math.pi * progress))
+
+
 def lr_at(config: FitConfig, step: int) -> float:
-    """Cosine decay from ``lr`` to ``lr_final`` over the fit."""
-    progress = step / max(config.steps - 1, 1)
-    return config.lr_final + 0.5 * (config.lr - config.lr_final) * (1.0 + math.cos(math.pi * progress))
+    return cosine_lr(step, config.steps, config.lr, config.lr_final)
 
 
 @dataclasses.dataclass
@@ -273,14 +277,16 @@ def pretrain_sphere(spec: FieldSpec, seed: int = 0, steps: int = 3000, batch: in
     """Train ``spec`` from the SIREN initialisation to the SDF of a sphere of radius 0.5.
 
     Loss: 10 mean (u - (|x| - 0.5))^2 + mean (|grad u| - 1)^2 on uniform box points, the
-    reference code's pretraining [NS]. Deterministic for a seed on a given backend.
+    reference code's pretraining [NS], with the learning rate decaying to lr / 10 (a constant
+    one leaves Adam oscillating at a few 1e-3). Deterministic for a seed on a given backend.
     """
     be = backend.current()
     F, T = be.float_type(), be.tensor_type()
     rng = np.random.default_rng(seed)
     opt = dr.opt.Adam(lr=lr)
     opt["params"] = F(backend.aligned_copy(init_params(spec, seed), np.float32))
-    for _ in range(steps):
+    for step in range(steps):
+        opt.set_learning_rate(cosine_lr(step, steps, lr, lr / 10))
         x = rng.uniform(-1.0, 1.0, (batch, spec.dim))
         values = derivatives(spec, unflatten(spec, opt["params"]), T(backend.aligned_copy(x, np.float32)))
         target = T(backend.aligned_copy(np.linalg.norm(x, axis=1) - SPHERE_RADIUS, np.float32))

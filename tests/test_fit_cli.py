@@ -69,3 +69,13 @@ def test_help_lists_the_config_fields(tmp_path):
     result = run(["--help"], tmp_path)
     assert result.returncode == 0
     assert "--w-eikonal" in result.stdout and "--no-tv" in result.stdout
+
+
+def test_unavailable_backend_exits_2(tmp_path):
+    import drjit as dr
+
+    if dr.has_backend(dr.JitBackend.CUDA):
+        pytest.skip("this machine has CUDA")
+    result = run(["--backend", "cuda", "--out", "never"], tmp_path)
+    assert result.returncode == 2 and "--backend llvm" in result.stderr
+    assert not (tmp_path / "never").exists()
