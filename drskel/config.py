@@ -52,7 +52,9 @@ class FitConfig:
     w_learning_direction: float = option(100.0, "weight of the learning points' 1 - cos(grad u, target) [NS]")
     learning_until: float = option(0.4, "fraction of the steps during which learning points are used [NS: 20 of 50]")
     w_tv: float = option(20.0, "TV weight at step 0; it decays as w_tv / (1 + (k / k0)^2) [NS]")
-    tv_k0: float = option(0.2, "k0 of the TV decay as a fraction of the steps [NS: 10 of 50 epochs]")
+    # [NS] decays over 10 of its 50 L-BFGS epochs (0.2); with Adam, 0.5 measured better: candidate
+    # Hausdorff on dtore_noise0.01 0.025 -> 0.018, on noise0.0 0.013 -> 0.014 (README).
+    tv_k0: float = option(0.5, "k0 of the TV decay as a fraction of the steps")
     tv: bool = option(True, "use the total variation of |grad u| (off: the paper's 'No TV' ablation)")
     learning: bool = option(True, "use the learning points (off: the paper's 'No learning loss' ablation)")
     # --- data

@@ -79,7 +79,7 @@ def test_default_architecture_gradient():
 
 
 def test_weight_schedule_follows_the_reference():
-    config = FitConfig(steps=100)
+    config = FitConfig(steps=100, tv_k0=0.2)
     first, k0, late = losses.weights_at(config, 0), losses.weights_at(config, 20), losses.weights_at(config, 40)
     assert first["tv"] == 20.0 and k0["tv"] == pytest.approx(10.0)
     assert first["learning_value"] == 1e3 and late["learning_value"] == 0.0
