@@ -92,3 +92,28 @@ def test_bad_parameters_are_reported():
 def test_field_without_surface_in_the_box():
     with pytest.raises(ValueError, match="u = 0|zero level|sign"):
         extract_skeleton(sdf.Sphere((0.0, 0.0, 0.0), 5.0), SkeletonConfig(**EXACT))
+
+
+def test_skeleton_command_on_a_saved_field(tmp_path):
+    import subprocess
+    import sys
+
+    from drskel import pretrained
+    from drskel.field import FieldSpec, NeuralField
+
+    spec = FieldSpec()
+    NeuralField(spec, pretrained.sphere_params(spec), Normalization(np.zeros(3), 2.0)).save(tmp_path / "field.npz")
+    command = [sys.executable, "-m", "drskel.skeleton", str(tmp_path / "field.npz"), "--out", str(tmp_path / "out"),
+               "--samples", "2000", "--repulsion-iterations", "10"]
+    result = subprocess.run(command, capture_output=True, text=True, timeout=600)
+    assert result.returncode == 0, result.stderr
+    summary = json.loads((tmp_path / "out" / "skeleton.json").read_text())
+    assert summary["counts"]["balls"] >= 1 and summary["selection"]["status"] == "Optimal"
+    # The pretrained sphere (radius 0.5 in the unit box, scale 2: radius 0.25 in input units) has its
+    # skeleton at the centre.
+    mesh = read_skeleton_ply(tmp_path / "out" / "skeleton.ply")
+    assert np.linalg.norm(mesh.vertices, axis=1).max() < 0.05
+    np.testing.assert_allclose(mesh.radii, 0.25, atol=0.03)
+    bad = subprocess.run([sys.executable, "-m", "drskel.skeleton", str(tmp_path / "field.npz"), "--delta", "-1"],
+                         capture_output=True, text=True, timeout=600)
+    assert bad.returncode == 2 and "delta" in bad.stderr and "Traceback" not in bad.stderr
