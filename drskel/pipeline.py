@@ -20,6 +20,7 @@ from . import backend
 from .config import FitConfig, SkeletonConfig, write_config
 from .export import atomic_write
 from .input import Normalization, PointCloud, load_point_cloud, normalize
+from .slices import default_slices, evaluate_slices, write_exr, write_previews
 from .skeleton import Skeleton, extract_skeleton, write_skeleton
 from .train import COLUMNS, Checkpoint, FitResult, fit_field
 
@@ -65,12 +66,23 @@ def write_losses(path: str | Path, history: np.ndarray) -> None:
         f.write(buffer.getvalue())
 
 
+def write_slices(out: Path, field) -> None:
+    """EXR slice stacks under ``out/slices`` and, with matplotlib, PNG previews under ``out/previews``."""
+    stack = evaluate_slices(field, default_slices(field))
+    write_exr(out / "slices", stack)
+    try:
+        write_previews(out / "previews", stack)
+    except ImportError as error:
+        log.info("no PNG previews of the slices: %s", error)
+
+
 def pipeline(
     source: str | Path | PointCloud,
     fit_config: FitConfig = FitConfig(),
     skeleton_config: SkeletonConfig = SkeletonConfig(),
     out_dir: str | Path | None = None,
     fit_only: bool = False,
+    slices: bool = True,
     callback: Callable[[int, dict], None] | None = None,
     resume: Checkpoint | None = None,
 ) -> PipelineResult:
@@ -89,6 +101,9 @@ def pipeline(
         (see :func:`drskel.skeleton.write_skeleton`); nothing is written when None.
     fit_only : bool
         Stop after the fit.
+    slices : bool
+        Write the EXR slice stacks of u, |grad u| and tv (``slices/``, see :mod:`drskel.slices`) and,
+        when matplotlib is installed, their PNG previews (``previews/``).
     callback : callable, optional
         Per-step progress callback of :func:`drskel.train.fit_field`.
     resume : Checkpoint, optional
@@ -127,6 +142,10 @@ def pipeline(
         else:
             (out / "checkpoint.npz").unlink(missing_ok=True)
         fit.field.save(out / "field.npz")
+        if slices:
+            tic = time.perf_counter()
+            write_slices(out, fit.field)
+            timings["slices"] = time.perf_counter() - tic
         if skeleton is not None:
             write_skeleton(out, skeleton, normalization)
     return PipelineResult(cloud, normalization, fit, skeleton, out, timings)

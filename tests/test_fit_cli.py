@@ -28,11 +28,15 @@ def test_demo_writes_all_outputs(tmp_path):
     rows = (out / "losses.csv").read_text().splitlines()
     assert rows[0].startswith("step,lr,surface") and len(rows) == 31
     assert not (out / "checkpoint.npz").exists()
+    names = [p.name for p in (out / "slices").glob("*.exr")]
+    # 3 central slices (x, y, z) and a z-stack of 16.
+    assert len(names) == 19 and sum(n.startswith("x_") for n in names) == sum(n.startswith("y_") for n in names) == 1
+    assert (out / "skeleton.ply").exists() and (out / "skeleton.json").exists()
 
 
 @pytest.mark.slow
 def test_point_cloud_file(tmp_path, data_dir):
-    result = run([str(data_dir / "torus" / "dtore_noise0.01.xyz"), *FAST, "--out", "torus"], tmp_path)
+    result = run([str(data_dir / "torus" / "dtore_noise0.01.xyz"), *FAST, "--no-slices", "--out", "torus"], tmp_path)
     assert result.returncode == 0, result.stderr
     fitted = field.load_field(tmp_path / "torus" / "field.npz")
     # The normalisation maps the input's bounding box into [-0.8, 0.8]^3.
