@@ -175,9 +175,15 @@ def default_slices(field: NeuralField, resolution: int = 256, stack: int = 16) -
         return [SliceSpec("z", 0.0, resolution)]
     low, high = _box(field)
     centre = (low + high) / 2
-    central = [SliceSpec(axis, float(centre[k]), resolution) for k, axis in enumerate(AXES)]
     layers = low[2] + (np.arange(stack) + 0.5) * (high[2] - low[2]) / stack
-    return central + [SliceSpec("z", float(z), resolution) for z in layers]
+
+    def tidy(position):
+        # To 1e-6 of the box: a centre at -5e-8 is named z_+0, not z_-5.40676e-08.
+        step = 1e-6 * float(np.max(high - low))
+        return float(np.round(position / step) * step)
+
+    central = [SliceSpec(axis, tidy(centre[k]), resolution) for k, axis in enumerate(AXES)]
+    return central + [SliceSpec("z", tidy(z), resolution) for z in layers]
 
 
 def _slice_points(field: NeuralField, spec: SliceSpec) -> tuple[np.ndarray, tuple[float, float, float, float]]:
