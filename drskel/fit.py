@@ -66,6 +66,8 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--fit-only", action="store_true", help="stop after the fit (no skeleton)")
     parser.add_argument("--no-slices", dest="slices", action="store_false",
                         help="skip the EXR slice stacks of u, |grad u|, tv (and their PNG previews)")
+    parser.add_argument("--no-render", dest="render", action="store_false",
+                        help="skip the Mitsuba renders of the fitted surface (batch use)")
     parser.add_argument("--resume", type=Path, default=None, help="checkpoint.npz of an interrupted fit to continue")
     add_runtime_arguments(parser)
     add_arguments(parser, FitConfig, "field fit")
@@ -91,7 +93,7 @@ def main(argv: list[str] | None = None) -> int:
         out = args.out if args.out is not None else Path("out") / name
         resume = Checkpoint.load(args.resume) if args.resume is not None else None
         start(args)
-        result = pipeline(source, config, skeleton_config, out, fit_only=args.fit_only, slices=args.slices,
+        result = pipeline(source, config, skeleton_config, out, fit_only=args.fit_only, slices=args.slices, render=args.render,
                           callback=Progress(config.steps), resume=resume)
     except (InputError, ValueError, FloatingPointError, BackendError) as error:
         parser.exit(2, f"{parser.prog}: error: {error}\n")

@@ -21,6 +21,7 @@ from .config import FitConfig, SkeletonConfig, write_config
 from .export import atomic_write
 from .input import Normalization, PointCloud, load_point_cloud, normalize
 from .slices import default_slices, evaluate_slices, write_exr, write_previews
+from .render import write_surface_renders
 from .skeleton import Skeleton, extract_skeleton, write_skeleton
 from .train import COLUMNS, Checkpoint, FitResult, fit_field
 
@@ -83,6 +84,7 @@ def pipeline(
     out_dir: str | Path | None = None,
     fit_only: bool = False,
     slices: bool = True,
+    render: bool = True,
     callback: Callable[[int, dict], None] | None = None,
     resume: Checkpoint | None = None,
 ) -> PipelineResult:
@@ -104,6 +106,9 @@ def pipeline(
     slices : bool
         Write the EXR slice stacks of u, |grad u| and tv (``slices/``, see :mod:`drskel.slices`) and,
         when matplotlib is installed, their PNG previews (``previews/``).
+    render : bool
+        Write Mitsuba renders of the fitted surface from three views (``renders/``, see
+        :func:`drskel.render.write_surface_renders`), framed by the input's bounding box.
     callback : callable, optional
         Per-step progress callback of :func:`drskel.train.fit_field`.
     resume : Checkpoint, optional
@@ -146,6 +151,11 @@ def pipeline(
             tic = time.perf_counter()
             write_slices(out, fit.field)
             timings["slices"] = time.perf_counter() - tic
+        if render and cloud.dim == 3:
+            tic = time.perf_counter()
+            bounds = (unit_cloud.points.min(axis=0), unit_cloud.points.max(axis=0))
+            write_surface_renders(out / "renders", fit.field, tuple(map(tuple, bounds)))
+            timings["render"] = time.perf_counter() - tic
         if skeleton is not None:
             write_skeleton(out, skeleton, normalization)
     return PipelineResult(cloud, normalization, fit, skeleton, out, timings)

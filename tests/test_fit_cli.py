@@ -31,11 +31,12 @@ def test_demo_writes_all_outputs(tmp_path):
     # 3 central slices (x, y, z) and a z-stack of 16.
     assert len(names) == 19 and sum(n.startswith("x_") for n in names) == sum(n.startswith("y_") for n in names) == 1
     assert (out / "skeleton.ply").exists() and (out / "skeleton.json").exists()
+    assert sorted(p.name for p in (out / "renders").iterdir()) == [f"surface_{k}.{e}" for k in (1, 2, 3) for e in ("exr", "png")]
 
 
 @pytest.mark.slow
 def test_point_cloud_file(tmp_path, data_dir):
-    result = run([str(data_dir / "torus" / "dtore_noise0.01.xyz"), *FAST, "--no-slices", "--out", "torus"], tmp_path)
+    result = run([str(data_dir / "torus" / "dtore_noise0.01.xyz"), *FAST, "--no-slices", "--no-render", "--out", "torus"], tmp_path)
     assert result.returncode == 0, result.stderr
     fitted = field.load_field(tmp_path / "torus" / "field.npz")
     # The normalisation maps the input's bounding box into [-0.8, 0.8]^3.
