@@ -21,7 +21,8 @@ from .config import FitConfig, SkeletonConfig, write_config
 from .export import atomic_write
 from .input import Normalization, PointCloud, load_point_cloud, normalize
 from .slices import default_slices, evaluate_slices, write_exr, write_previews
-from .render import write_surface_renders
+from .figures import comparison_sheet, plot_losses, render_points, render_skeleton
+from .render import SURFACE_VIEWS, write_png, write_surface_renders
 from .skeleton import Skeleton, extract_skeleton, write_skeleton
 from .train import COLUMNS, Checkpoint, FitResult, fit_field
 
@@ -77,6 +78,36 @@ def write_slices(out: Path, field) -> None:
         log.info("no PNG previews of the slices: %s", error)
 
 
+def write_figures(out: Path, field, unit_cloud: PointCloud, skeleton: Skeleton | None, history: np.ndarray) -> None:
+    """``losses.png`` and, in 3D, ``renders/``: the surface from three views, the skeleton inside the
+    semi-transparent surface, the input points, and ``sheet.png`` (input | surface | skeleton | |grad u| slice).
+
+    Without matplotlib the two plots are skipped (logged); the renders need only Mitsuba.
+    """
+    try:
+        plot_losses(out / "losses.png", history)
+    except ImportError as error:
+        log.info("no losses.png: %s", error)
+    if unit_cloud.dim != 3:
+        return
+    folder = out / "renders"
+    bounds = tuple(map(tuple, (unit_cloud.points.min(axis=0), unit_cloud.points.max(axis=0))))
+    surface = write_surface_renders(folder, field, bounds)[0]
+    view = SURFACE_VIEWS[0]
+    points = render_points(unit_cloud.points, view, surface.shape[1::-1], bounds)
+    write_png(folder / "input_points.png", points)
+    if skeleton is None:
+        return
+    inside = render_skeleton(field, skeleton, view, surface.shape[1::-1], bounds)
+    write_png(folder / "skeleton.png", inside)
+    central_z = default_slices(field, stack=0)[2]
+    grad_norm = evaluate_slices(field, [central_z]).images[0].grad_norm
+    try:
+        comparison_sheet(out / "sheet.png", points, surface, inside, grad_norm)
+    except ImportError as error:
+        log.info("no sheet.png: %s", error)
+
+
 def pipeline(
     source: str | Path | PointCloud,
     fit_config: FitConfig = FitConfig(),
@@ -107,8 +138,8 @@ def pipeline(
         Write the EXR slice stacks of u, |grad u| and tv (``slices/``, see :mod:`drskel.slices`) and,
         when matplotlib is installed, their PNG previews (``previews/``).
     render : bool
-        Write Mitsuba renders of the fitted surface from three views (``renders/``, see
-        :func:`drskel.render.write_surface_renders`), framed by the input's bounding box.
+        Write ``losses.png``, the Mitsuba renders and the comparison sheet (see :func:`write_figures`),
+        framed by the input's bounding box.
     callback : callable, optional
         Per-step progress callback of :func:`drskel.train.fit_field`.
     resume : Checkpoint, optional
@@ -151,10 +182,9 @@ def pipeline(
             tic = time.perf_counter()
             write_slices(out, fit.field)
             timings["slices"] = time.perf_counter() - tic
-        if render and cloud.dim == 3:
+        if render:
             tic = time.perf_counter()
-            bounds = (unit_cloud.points.min(axis=0), unit_cloud.points.max(axis=0))
-            write_surface_renders(out / "renders", fit.field, tuple(map(tuple, bounds)))
+            write_figures(out, fit.field, unit_cloud, skeleton, fit.history)
             timings["render"] = time.perf_counter() - tic
         if skeleton is not None:
             write_skeleton(out, skeleton, normalization)

@@ -439,20 +439,19 @@ def write_exr(path: str | Path, image: np.ndarray) -> None:
 SURFACE_VIEWS = ((1.0, 0.8, 0.6), (0.0, -1.0, 0.25), (0.0, 0.0, 1.0))
 
 
-def write_surface_renders(folder: str | Path, field, bounds, size: tuple[int, int] = (512, 512)) -> list[Path]:
+def write_surface_renders(folder: str | Path, field, bounds, size: tuple[int, int] = (512, 512)) -> list[np.ndarray]:
     """Render ``field``'s zero level set from :data:`SURFACE_VIEWS`, framed by ``bounds`` (unit-box frame).
 
-    Writes ``surface_<k>.png`` (sRGB) and ``surface_<k>.exr`` (raw radiance) for k = 1, 2, 3; returns the paths.
+    Writes ``surface_<k>.png`` (sRGB) and ``surface_<k>.exr`` (raw radiance) for k = 1, 2, 3;
+    returns the images, (H, W, 3) float32 linear RGB.
     """
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
-    paths = []
+    images = []
     for k, view in enumerate(SURFACE_VIEWS, start=1):
         image = render_sdf(field, view_direction=view, size=size, bounds=bounds)
-        for suffix, writer in ((".png", write_png), (".exr", write_exr)):
-            path = folder / f"surface_{k}{suffix}"
-            writer(path, image)
-            paths.append(path)
+        write_png(folder / f"surface_{k}.png", image)
+        write_exr(folder / f"surface_{k}.exr", image)
+        images.append(image)
     log.info("wrote %d surface renders to %s", len(SURFACE_VIEWS), folder)
-    return paths
-
+    return images

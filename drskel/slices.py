@@ -320,11 +320,12 @@ def write_exr(folder, stack: SliceStack) -> list[Path]:
     return paths
 
 
-def _import_pyplot():
+def import_pyplot():
+    """matplotlib's pyplot on the file-only Agg backend; an ImportError that says how to install it."""
     try:
         import matplotlib
     except ImportError as error:
-        raise ImportError("write_previews needs matplotlib: pip install matplotlib") from error
+        raise ImportError("the PNG figures need matplotlib: pip install matplotlib (or drskel[plots])") from error
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
@@ -355,7 +356,7 @@ def write_previews(folder, stack: SliceStack, dpi: int = 100) -> list[Path]:
     ImportError
         matplotlib is not installed.
     """
-    plt = _import_pyplot()
+    plt = import_pyplot()
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
     paths = []

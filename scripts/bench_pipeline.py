@@ -5,7 +5,8 @@
     python scripts/bench_pipeline.py --preset paper --threads 2
 
 Prints the time of each stage (input, fit, sampling with repulsion, tracing, merging, selection,
-meshing), the post-processing total (everything after the fit) and the whole; with a core radius
+meshing, slices, renders with the comparison sheet), the post-processing total (sampling to
+meshing), the figures' total and the whole; with a core radius
 (the torus files' true medial axis: the circle of that radius in z = 0) also the candidates' and
 the final skeleton's Hausdorff and Chamfer distances to it, in input units, the fit's surface
 accuracy, and the Betti numbers. A first run on a machine also pays Dr.Jit's kernel compilation,
@@ -17,6 +18,7 @@ from __future__ import annotations
 import argparse
 import os
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -36,9 +38,10 @@ def core_circle(radius: float, count: int = 20_000) -> np.ndarray:
 
 def report(result, core_radius: float | None) -> None:
     timings = result.timings
-    post = sum(v for k, v in timings.items() if k not in ("input", "fit"))
+    post = sum(v for k, v in timings.items() if k not in ("input", "fit", "slices", "render"))
     print("  " + "  ".join(f"{k} {v:.2f}s" for k, v in timings.items()))
-    print(f"  post-processing {post:.2f}s   total {sum(timings.values()):.2f}s")
+    print(f"  post-processing (sampling to meshing) {post:.2f}s   figures (slices, renders, sheet) "
+          f"{timings.get('slices', 0) + timings.get('render', 0):.2f}s   total {sum(timings.values()):.2f}s")
     unit = result.normalization.to_unit(result.cloud.points)
     values = result.fit.field.values(unit)
     cosine = np.sum(values.grad * result.cloud.normals, axis=1) / np.linalg.norm(values.grad, axis=1)
@@ -78,7 +81,8 @@ def main() -> int:
     skeleton_config = SkeletonConfig(**({"radius": args.radius} if args.radius else {}))
     for run in range(args.repeat):
         tic = time.perf_counter()
-        result = pipeline(args.input, preset(args.preset), skeleton_config)
+        with tempfile.TemporaryDirectory() as out:  # written, so that slices and renders are timed too
+            result = pipeline(args.input, preset(args.preset), skeleton_config, out)
         print(f"run {run + 1}: {time.perf_counter() - tic:.1f}s wall")
         report(result, core)
     return 0

@@ -31,7 +31,9 @@ def test_demo_writes_all_outputs(tmp_path):
     # 3 central slices (x, y, z) and a z-stack of 16.
     assert len(names) == 19 and sum(n.startswith("x_") for n in names) == sum(n.startswith("y_") for n in names) == 1
     assert (out / "skeleton.ply").exists() and (out / "skeleton.json").exists()
-    assert sorted(p.name for p in (out / "renders").iterdir()) == [f"surface_{k}.{e}" for k in (1, 2, 3) for e in ("exr", "png")]
+    renders = {p.name for p in (out / "renders").iterdir()}
+    assert renders == {f"surface_{k}.{e}" for k in (1, 2, 3) for e in ("exr", "png")} | {"skeleton.png", "input_points.png"}
+    assert (out / "sheet.png").stat().st_size > 0 and (out / "losses.png").stat().st_size > 0
 
 
 @pytest.mark.slow
