@@ -114,6 +114,17 @@ class SkeletonConfig:
     # --- selection [NS]: delta 0.06 in the reference's box (scale 1 + 0.01), ~0.05 in ours (extent 0.8)
     delta: float = option(0.05, "coverage dilation delta in unit-box lengths")
     delta_fraction: float | None = option(None, "delta as a fraction of the samples' bounding-box diagonal (replaces delta)")
+    # --- meshing
+    closing: float = option(
+        0.0,
+        "close the skeleton across gaps and holes narrower than ~2x this (unit-box lengths): surface samples whose "
+        "outside tangent ball of this radius holds some of the shape are left out of the meshing (0: off)",
+    )
+    connect: bool = option(
+        False,
+        "join skeleton pieces that lie in one piece of the shape, as the overlapping candidate balls show, by the "
+        "shortest chains of candidates (for thin parts the minimal cover spaces out)",
+    )
     time_limit: float = option(60.0, "MILP time limit in seconds (then the best cover found, or greedy)")
     mip_gap: float = option(1e-4, "relative MILP gap at which HiGHS stops")
     seed: int = option(0, "random seed of the surface samples")
@@ -123,6 +134,8 @@ class SkeletonConfig:
             raise ValueError(f"samples: expected at least 10 surface samples, got {self.samples}")
         if self.merge_radius < 0:
             raise ValueError(f"merge_radius: expected >= 0, got {self.merge_radius}")
+        if not self.closing >= 0:
+            raise ValueError(f"closing: expected a probe radius >= 0 (0 turns it off), got {self.closing}")
         if self.time_limit <= 0:
             raise ValueError(f"time_limit: expected a positive number of seconds, got {self.time_limit}")
         from .selection import check_delta
@@ -141,7 +154,15 @@ SKELETON_PRESETS: dict[str, dict] = {
     # (4-4.6 px) gave the right Betti numbers on all 17 glyphs; 1 % gave 29 triangles instead of 11 on 12
     # glyphs and left samples uncovered at corners, 2 % gave 'B' a third loop. 2000 samples (0.75 px apart
     # on a 'g') give the same Betti numbers and ball counts (+-1) as 4000, in less sampling and tracing time.
-    "glyph": dict(samples=2000, delta_fraction=0.015),
+    # Historical glyphs have cracks and pinholes a few pixels wide that the clean letter does not, and a short
+    # fit leaves bubbles in thick junctions: a closing of 0.03 (4.2 px: slots up to 7 px, cavities up to 4 px
+    # deep) restored the clean Betti numbers on 12 of 13 failures of the glyph benchmark's first run (broken
+    # strokes, small holes, 3 clean glyphs; not an eroded serif 'm', split in three) and changed neither the
+    # Betti numbers nor the Hausdorff error of any of 7 glyphs that were right.
+    # Eroded hairlines split where the minimal cover spaces its balls out; joining the pieces along the
+    # candidates (connect) mended 2 of 7 eroded glyphs that were split (serif '2', '%'), and changed none of 5
+    # that were right. The other splits are in the fit: the candidates do not connect there either.
+    "glyph": dict(samples=2000, delta_fraction=0.015, closing=0.03, connect=True),
 }
 
 

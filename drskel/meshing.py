@@ -19,7 +19,7 @@ import itertools
 import logging
 
 import numpy as np
-from scipy.spatial import ConvexHull, QhullError
+from scipy.spatial import ConvexHull, QhullError, cKDTree
 
 from .selection import as_points, as_radii, check_delta
 
@@ -158,3 +158,157 @@ def skeletal_mesh(centers, radii, samples, delta: float, joggle: bool = False) -
     log.info("skeletal mesh: %d balls, %d edges, %d triangles (from %d simplices over %d samples)",
              len(centers), len(edges), len(triangles), len(simplices), len(samples))
     return SkeletalMesh(vertices=centers, radii=radii, edges=edges, triangles=triangles)
+
+
+def closed_skeletal_mesh(centers, radii, samples, delta: float, bridged, link: float,
+                         joggle: bool = False) -> tuple[SkeletalMesh, np.ndarray]:
+    """:func:`skeletal_mesh` with the gaps bridged that change the skeleton's topology.
+
+    Parameters
+    ----------
+    centers, radii, samples, delta, joggle
+        As in :func:`skeletal_mesh`.
+    bridged : array_like, shape (M,), bool
+        Samples that may be left out (:func:`drskel.samples.narrow_gap`: slots and small
+        cavities).
+    link : float (> 0)
+        They are grouped into gaps: chains of bridged samples less than ``link`` apart (both
+        walls of a slot, a pinhole's ring).
+
+    Returns
+    -------
+    (SkeletalMesh, numpy.ndarray of shape (M,), bool)
+        The mesh, and the samples it left out. A gap is bridged when leaving out its samples
+        alone changes the Betti numbers of the mesh: a cut stroke (a component or a loop
+        more), a pinhole or a bubble of the fit (a loop more). A gap whose bridging only adds
+        edges and triangles, a narrow notch beside a junction, keeps its samples, so that
+        the skeleton does not leave the shape there.
+    """
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+
+    from .metrics import betti_numbers
+
+    samples = as_points(samples, "samples")
+    bridged = np.asarray(bridged, dtype=bool)
+    if bridged.shape != (len(samples),):
+        raise ValueError(f"bridged: expected one flag per sample, shape ({len(samples)},), got {bridged.shape}")
+    if not (np.isfinite(link) and link > 0):
+        raise ValueError(f"link: expected a positive length, got {link!r}")
+
+    def betti(left_out):
+        mesh = skeletal_mesh(centers, radii, samples[~left_out], delta, joggle)
+        return mesh, betti_numbers(len(mesh.vertices), mesh.edges, mesh.triangles)
+
+    open_mesh, open_betti = betti(np.zeros(len(samples), dtype=bool))
+    index = np.flatnonzero(bridged)
+    pairs = cKDTree(samples[index]).query_pairs(link, output_type="ndarray")
+    graph = coo_matrix((np.ones(len(pairs)), (pairs[:, 0], pairs[:, 1])), shape=(len(index),) * 2)
+    count, gap = connected_components(graph, directed=False)
+    left_out = np.zeros(len(samples), dtype=bool)
+    for label in range(count):
+        trial = np.zeros(len(samples), dtype=bool)
+        trial[index[gap == label]] = True
+        if betti(trial)[1] != open_betti:
+            left_out |= trial
+    log.info("closing: %d of %d gaps change the topology (%d of %d flagged samples left out)",
+             len(np.unique(gap[left_out[index]])), count, left_out.sum(), len(index))
+    return (betti(left_out)[0] if left_out.any() else open_mesh), left_out
+
+
+def connect_components(mesh: SkeletalMesh, points, radii, selected) -> tuple[SkeletalMesh, int]:
+    """Join the pieces of a skeleton that the candidates show to be one piece of the shape.
+
+    The minimal cover may space the balls along a thin part farther apart than the regular
+    triangulation connects, and split the skeleton there. The candidates are denser: two
+    overlap deeply when one's centre lies in the other's ball (the segment between them is
+    then inside the shape), and the components of that overlap graph are the shape's pieces
+    as the candidates see them. Skeleton components within one such piece are joined by the
+    shortest chains of candidates between them (a minimum spanning tree over the pieces,
+    Kruskal on the multi-source shortest paths), whose balls and edges are added.
+
+    Parameters
+    ----------
+    mesh : SkeletalMesh
+        The skeleton of the selected balls (vertices in the order of ``selected``).
+    points : array_like, shape (K, dim)
+        All candidate centres.
+    radii : array_like, shape (K,)
+        Their radii.
+    selected : array_like, shape (n,), int
+        The candidates that are the mesh's vertices, in order.
+
+    Returns
+    -------
+    (SkeletalMesh, int)
+        The joined mesh (new vertices appended after the selected ones) and the number of
+        joins made.
+    """
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components, dijkstra
+
+    points = as_points(points, "points")
+    radii = as_radii(radii, len(points))
+    selected = np.asarray(selected, dtype=np.int64)
+    if selected.shape != (len(mesh.vertices),):
+        raise ValueError(f"selected: expected one candidate index per mesh vertex, shape ({len(mesh.vertices)},), "
+                         f"got {selected.shape}")
+    cells = np.vstack([mesh.edges, mesh.triangles[:, [0, 1]], mesh.triangles[:, [1, 2]]])
+    n = len(mesh.vertices)
+    pieces, piece = connected_components(coo_matrix((np.ones(len(cells)), (cells[:, 0], cells[:, 1])), shape=(n, n)),
+                                         directed=False)
+    if pieces < 2:
+        return mesh, 0
+    inside = cKDTree(points).query_ball_point(points, radii, return_sorted=False)
+    counts = np.fromiter((len(found) for found in inside), dtype=np.int64, count=len(points))
+    pairs = np.column_stack([np.repeat(np.arange(len(points)), counts),
+                             np.concatenate(inside).astype(np.int64) if counts.sum() else np.zeros(0, np.int64)])
+    pairs = np.unique(np.sort(pairs[pairs[:, 0] != pairs[:, 1]], axis=1), axis=0)
+    # A zero weight would be no edge at all for scipy's graphs: coincident candidates get a tiny one.
+    gap = np.linalg.norm(points[pairs[:, 0]] - points[pairs[:, 1]], axis=1) + 1e-12
+    graph = coo_matrix((gap, (pairs[:, 0], pairs[:, 1])), shape=(len(points),) * 2).tocsr()
+    # Multi-source shortest paths from every skeleton vertex: nearest source and distance per candidate.
+    distance, predecessor, source = dijkstra(graph, directed=False, indices=selected, min_only=True,
+                                             return_predecessors=True)
+    vertex_of = np.full(len(points), -1)
+    vertex_of[selected] = np.arange(n)
+    label = np.where(source >= 0, piece[vertex_of[np.maximum(source, 0)]], -1)
+    a, b = pairs[:, 0], pairs[:, 1]
+    crossing = (label[a] >= 0) & (label[b] >= 0) & (label[a] != label[b])
+    length = distance[a] + gap + distance[b]
+    parent = list(range(pieces))
+
+    def root(k):
+        while parent[k] != k:
+            parent[k] = parent[parent[k]]
+            k = parent[k]
+        return k
+
+    vertices, radii_out, edges = list(mesh.vertices), list(mesh.radii), [mesh.edges]
+    index_of = dict(zip(selected.tolist(), range(n)))
+    joins = 0
+    for k in np.flatnonzero(crossing)[np.argsort(length[crossing], kind="stable")]:
+        ra, rb = root(label[a[k]]), root(label[b[k]])
+        if ra == rb:
+            continue
+        parent[ra] = rb
+        joins += 1
+        # The chain: source(a) ... a, b ... source(b).
+        chain = []
+        for end in (a[k], b[k]):
+            walk = [end]
+            while predecessor[walk[-1]] >= 0:
+                walk.append(predecessor[walk[-1]])
+            chain.append(walk)
+        path = chain[0][::-1] + chain[1]
+        for candidate in path:
+            if candidate not in index_of:
+                index_of[candidate] = len(vertices)
+                vertices.append(points[candidate])
+                radii_out.append(radii[candidate])
+        ids = [index_of[c] for c in path]
+        edges.append(np.sort(np.column_stack([ids[:-1], ids[1:]]), axis=1))
+    log.info("connectivity: %d skeleton pieces, %d joins through %d added candidates", pieces, joins, len(vertices) - n)
+    edges = np.unique(np.vstack(edges).astype(np.int64), axis=0)
+    return SkeletalMesh(vertices=np.asarray(vertices), radii=np.asarray(radii_out), edges=edges,
+                        triangles=mesh.triangles), joins

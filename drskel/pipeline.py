@@ -201,27 +201,31 @@ def write_figures(out: Path, field, unit_cloud: PointCloud, skeleton: Skeleton |
         log.info("no sheet.png: %s", error)
 
 
-def write_planar_skeleton(out: Path, shape: ShapeInput, mesh: SkeletalMesh, summary: dict) -> None:
+def write_planar_skeleton(
+    out: Path, mesh: SkeletalMesh, summary: dict, outline: Outline | None = None, ink: np.ndarray | None = None
+) -> None:
     """The 2D outputs: ``skeleton.svg``, ``overlay.png`` and the graph in ``skeleton.json``.
 
-    ``mesh`` is the skeleton in input units (the pixel frame of an image or glyph);
-    ``summary`` is what :func:`drskel.skeleton.write_skeleton` wrote to ``skeleton.json``,
-    rewritten here with the frame and the graph (vertices, radii, edges, triangles) added.
-    The SVG needs an outline and the overlay an image: a plain 2D point cloud gets neither.
+    ``mesh`` is the skeleton in input units (the pixel frame of an image or glyph), and so
+    is ``outline``; ``ink`` is the (H, W) image. ``summary`` is what
+    :func:`drskel.skeleton.write_skeleton` wrote to ``skeleton.json``, rewritten here with
+    the frame and the graph (vertices, radii, edges, triangles) added. The SVG needs an
+    outline and the overlay an image: without them neither is written.
     """
-    if shape.outline is not None:
-        skeleton_svg(out / "skeleton.svg", shape.outline, mesh)
-    if shape.ink is not None:
-        write_srgb_png(out / "overlay.png", overlay_image(shape.ink, mesh))
+    if outline is not None:
+        skeleton_svg(out / "skeleton.svg", outline, mesh)
+    if ink is not None:
+        write_srgb_png(out / "overlay.png", overlay_image(ink, mesh))
     graph = {
         "vertices": mesh.vertices.tolist(),
         "radii": mesh.radii.tolist(),
         "edges": mesh.edges.tolist(),
         "triangles": mesh.triangles.tolist(),
     }
+    image_shape = ink.shape if ink is not None else (outline.image_shape if outline is not None else None)
     frame = {"units": "input units", "image_shape": None}
-    if shape.image_shape is not None:
-        frame = {"units": PIXEL_FRAME, "image_shape": list(shape.image_shape)}
+    if image_shape is not None:
+        frame = {"units": PIXEL_FRAME, "image_shape": list(image_shape)}
     write_json(out / "skeleton.json", {**summary, "frame": frame, "graph": graph})
 
 
@@ -324,6 +328,6 @@ def pipeline(
         summary = write_skeleton(out, skeleton, normalization)
         if cloud.dim == 2:
             tic = time.perf_counter()
-            write_planar_skeleton(out, shape, result.skeleton_mesh(), summary)
+            write_planar_skeleton(out, result.skeleton_mesh(), summary, shape.outline, shape.ink)
             timings["planar_figures"] = time.perf_counter() - tic
     return result

@@ -61,7 +61,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from . import backend
-from .sdf import from_dr_points, to_dr_points
+from .sdf import evaluate, from_dr_points, to_dr_points
 
 log = logging.getLogger(__name__)
 
@@ -442,3 +442,104 @@ def sample_surface(
         repulsion_step=step,
         repulsion_sigma=sigma,
     )
+
+
+#: A sample lines a slot when the field at the centre of its outside tangent ball of radius
+#: ``closing`` is below ``(1 - GAP_SLACK) * closing`` (exactly ``closing`` for an exact SDF and an
+#: empty ball; the slack absorbs the fitted field's distance error: slots up to
+#: ``(2 - GAP_SLACK) * closing`` wide are bridged) ...
+GAP_SLACK = 0.25
+
+#: ... and the surface nearest to that centre faces the sample: the field's gradient there makes an
+#: angle above 120 degrees with the sample's normal (cosine below -GAP_FACING). Across a slot the walls
+#: face each other (cosine -1); in a concave corner, where the ball also touches the shape, they meet
+#: at the corner's angle (cosine 0 for a right angle), and the corner is left alone. A fitted field's
+#: distance outside is a little short (u at the probe 0.6-0.8 of its radius for 5 % of the samples of a
+#: 200-step glyph fit), so without this test the slack alone dropped up to a fifth of a glyph's samples.
+GAP_FACING = 0.5
+
+
+def narrow_gap(sdf, samples: SurfaceSamples, closing: float) -> np.ndarray:
+    """Which samples line a slot narrower than ``~2 closing`` or a cavity smaller than ``closing``.
+
+    * **Slots** (a broken stroke, a crack): the ball of radius ``closing`` tangent to the surface
+      at the sample, outside, holds some of the shape (the field at its centre
+      ``q = p + closing n`` is below ``(1 - GAP_SLACK) closing``) and that part faces the sample
+      (``grad u(q) . n < -GAP_FACING``); concave corners are not slots, but the bottom of a
+      slot is (the samples whose ball holds some of the shape, less than ``2 closing`` from
+      a slot's wall).
+    * **Cavities** (a pinhole, a bubble of the fit inside the shape): a small cluster of samples
+      around a point of the cavity less than ``closing`` from its wall
+      (:func:`small_cavities`).
+
+    Leaving these samples out of the meshing closes the skeleton across them, as a
+    morphological closing of radius ``closing`` closes the shape.
+
+    Parameters
+    ----------
+    sdf : field of the :mod:`drskel.sdf` protocol
+        The field the samples lie on.
+    samples : SurfaceSamples
+        Its surface samples (M points, outward unit normals).
+    closing : float
+        Radius of the probe ball, in the field's frame (> 0).
+
+    Returns
+    -------
+    numpy.ndarray, shape (M,), bool
+        True for the samples in a slot or a small cavity.
+    """
+    if not (np.isfinite(closing) and closing > 0):
+        raise ValueError(f"closing: expected a positive probe radius in unit-box lengths, got {closing!r}")
+    if len(samples) == 0:
+        return np.zeros(0, dtype=bool)
+    u, grad = evaluate(sdf, samples.points + closing * samples.normals)
+    holds = u < (1.0 - GAP_SLACK) * closing
+    slot = holds & (np.einsum("ij,ij->i", unit_normals(grad), samples.normals) < -GAP_FACING)
+    if slot.any() and (holds & ~slot).any():
+        # The bottom of a slot open at one end (a notch): without it, bridging the walls would ring it.
+        near, _ = cKDTree(samples.points[slot]).query(samples.points[holds & ~slot], distance_upper_bound=2 * closing)
+        slot[np.flatnonzero(holds & ~slot)[np.isfinite(near)]] = True
+    return slot | small_cavities(sdf, samples, closing)
+
+
+#: A cavity cluster must lie within this many ``size`` of its centroid (small overall, whatever its
+#: width at the centre).
+CAVITY_EXTENT = 3.0
+
+#: Samples closer than this many median sample spacings belong to one cluster: the samples of a contour
+#: are chained, and a pinhole's ring stays apart from a wall more than a few spacings away.
+CLUSTER_SPACINGS = 4.0
+
+
+def small_cavities(sdf, samples: SurfaceSamples, size: float) -> np.ndarray:
+    """Samples of the clusters that bound a cavity less than ``size`` deep, (M,) bool.
+
+    Clusters are the connected components of the graph linking samples less than ``size``
+    and ``CLUSTER_SPACINGS`` median nearest-neighbour distances apart. A cluster bounds a
+    small cavity when its normals point towards its centroid (mean cosine above
+    ``GAP_FACING``: 1 around a round hole, about 0 for a piece of a wall), the
+    centroid is in the cavity, outside the shape, at a distance below ``size`` from its wall
+    (``0 < u < size``: a ball of radius ``size`` does not fit there), and no sample is farther
+    than ``CAVITY_EXTENT * size`` from it.
+    """
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+
+    points, normals = samples.points, samples.normals
+    tree = cKDTree(points)
+    spacing = float(np.median(tree.query(points, k=2)[0][:, 1])) if len(points) > 1 else size
+    pairs = tree.query_pairs(min(size, CLUSTER_SPACINGS * spacing), output_type="ndarray")
+    graph = coo_matrix((np.ones(len(pairs)), (pairs[:, 0], pairs[:, 1])), shape=(len(points),) * 2)
+    count, label = connected_components(graph, directed=False)
+    sizes = np.bincount(label, minlength=count)
+    centroid = np.stack([np.bincount(label, points[:, k], count) for k in range(points.shape[1])], axis=1)
+    centroid /= sizes[:, None]
+    inward = centroid[label] - points
+    distance = np.linalg.norm(inward, axis=1)
+    towards = np.bincount(label, np.einsum("ij,ij->i", inward, normals) / np.maximum(distance, 1e-30), count)
+    extent = np.zeros(count)
+    np.maximum.at(extent, label, distance)
+    depth, _ = evaluate(sdf, centroid)
+    small = (towards / sizes > GAP_FACING) & (extent < CAVITY_EXTENT * size) & (depth > 0) & (depth < size)
+    return small[label]

@@ -14,8 +14,8 @@ A field is any object with
 Coordinates are the field's own frame (for a fitted field: the normalised box
 ``[-1, 1]^dim``). Negative inside, positive outside.
 
-The analytic fields here (sphere/disk, capsule, round cone, sphere-swept triangle, torus,
-union, and :func:`sphere_mesh` -- the shape a skeleton of balls generates) have known medial
+The analytic fields here (sphere/disk, box, capsule, round cone, sphere-swept triangle, torus,
+annulus, union, and :func:`sphere_mesh` -- the shape a skeleton of balls generates) have known medial
 axes or generating skeletons, which the tests and benchmarks use.
 """
 
@@ -85,6 +85,42 @@ class Sphere:
     def eval_dr(self, p):
         direction, dist = _safe_normalize(p - _vec(p, self.center))
         return dist - self.radius, direction
+
+
+@dataclasses.dataclass(frozen=True)
+class Box:
+    """Axis-aligned rectangle (2D) or cuboid (3D): ``center`` and ``half_sizes``, sharp corners.
+
+    Exact SDF. Medial axis of a rectangle: the middle segment along its long side, ending where
+    the inscribed disk touches three sides, and four branches from its ends to the corners.
+    """
+
+    center: tuple[float, ...]
+    half_sizes: tuple[float, ...]
+
+    def __post_init__(self):
+        if len(self.center) != len(self.half_sizes) or len(self.center) not in (2, 3):
+            raise ValueError(f"Box: expected a 2D or 3D center and as many half sizes, got {self.center} "
+                             f"and {self.half_sizes}")
+        if min(self.half_sizes) <= 0:
+            raise ValueError(f"Box: half sizes must be positive, got {self.half_sizes}")
+
+    @property
+    def dim(self) -> int:
+        return len(self.center)
+
+    def eval_dr(self, p):
+        offset = p - _vec(p, self.center)
+        q = dr.abs(offset) - _vec(p, self.half_sizes)
+        direction, distance = _safe_normalize(dr.maximum(q, 0.0))
+        # Inside, the nearest face is the one of the largest q (the first of equal ones).
+        deepest, face = q[0], type(p)(*([1.0] + [0.0] * (self.dim - 1)))
+        for k in range(1, self.dim):
+            deeper = q[k] > deepest
+            deepest = dr.select(deeper, q[k], deepest)
+            face = dr.select(deeper, type(p)(*[1.0 if j == k else 0.0 for j in range(self.dim)]), face)
+        inside = distance <= 0
+        return dr.select(inside, deepest, distance), dr.select(inside, face, direction) * dr.sign(offset)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -286,6 +322,25 @@ class Torus:
         inv_rho = 1.0 / dr.maximum(rho, 1e-12)
         grad = type(p)(qx * inv * p.x * inv_rho, qx * inv * p.y * inv_rho, p.z * inv)
         return dist - self.minor, grad
+
+
+@dataclasses.dataclass(frozen=True)
+class Annulus:
+    """Planar ring around the origin: core circle of ``major`` radius, half-width ``minor``.
+
+    The 2D counterpart of :class:`Torus`; its hole has radius ``major - minor``. Medial axis:
+    the core circle.
+    """
+
+    major: float
+    minor: float
+    dim: int = dataclasses.field(default=2, init=False)
+
+    def eval_dr(self, p):
+        rho = dr.sqrt(p.x * p.x + p.y * p.y)
+        side = dr.sign(rho - self.major)
+        inv_rho = 1.0 / dr.maximum(rho, 1e-12)
+        return dr.abs(rho - self.major) - self.minor, type(p)(side * p.x * inv_rho, side * p.y * inv_rho)
 
 
 @dataclasses.dataclass(frozen=True)

@@ -21,12 +21,15 @@ import numpy as np
 
 from .backend import BackendError
 from .candidates import Candidates, merge_candidates, trace_candidates, voronoi_pole_candidates
-from .config import SkeletonConfig, add_arguments, add_runtime_arguments, overrides_from, start, write_config
+from .config import (
+    SKELETON_PRESETS, SkeletonConfig, add_arguments, add_runtime_arguments, default_preset, overrides_from,
+    skeleton_preset, start, write_config,
+)
 from .export import write_json, write_points_ply, write_skeleton_obj, write_skeleton_ply
 from .input import Normalization
-from .meshing import SkeletalMesh, skeletal_mesh
+from .meshing import SkeletalMesh, closed_skeletal_mesh, connect_components, skeletal_mesh
 from .metrics import betti_numbers
-from .samples import SurfaceSamples, sample_surface
+from .samples import SurfaceSamples, narrow_gap, sample_surface
 from .selection import Selection, resolve_delta, select_cover
 
 log = logging.getLogger(__name__)
@@ -45,9 +48,13 @@ class Skeleton:
     selection : Selection
         The minimal cover: indices into ``candidates``, MILP status, objective, bound, gap.
     mesh : SkeletalMesh
-        The skeletal mesh of the selected balls (vertices, radii, edges, triangles).
+        The skeletal mesh: the selected balls (vertices, radii, edges, triangles) in the order
+        of ``selection.indices``, then the candidates added to join its pieces (``connect``).
     delta : float
         The coverage dilation used.
+    bridged : numpy.ndarray, shape (M,), bool
+        Samples left out of the meshing: the gaps narrower than the ``closing`` whose bridging
+        changes the topology (all False when off).
     timings : dict
         Wall seconds per stage.
     """
@@ -57,6 +64,7 @@ class Skeleton:
     selection: Selection
     mesh: SkeletalMesh
     delta: float
+    bridged: np.ndarray
     timings: dict
 
     @property
@@ -73,8 +81,13 @@ def _timed(timings: dict, name: str, function, *args, **kwargs):
     return result
 
 
-def extract_skeleton(sdf, config: SkeletonConfig = SkeletonConfig()) -> Skeleton:
-    """Run sampling, tracing, selection and meshing on ``sdf`` (frame: the box [-1, 1]^dim)."""
+def extract_skeleton(sdf, config: SkeletonConfig | None = None) -> Skeleton:
+    """Run sampling, tracing, selection and meshing on ``sdf`` (frame: the box [-1, 1]^dim).
+
+    ``config`` defaults to the skeleton settings of the preset of the field's dimension
+    (:func:`drskel.config.default_preset`: ``glyph`` in 2D, ``fast`` in 3D).
+    """
+    config = skeleton_preset(default_preset(sdf.dim)) if config is None else config
     timings = {}
 
     samples = _timed(
@@ -95,18 +108,28 @@ def extract_skeleton(sdf, config: SkeletonConfig = SkeletonConfig()) -> Skeleton
             "no skeletal candidate was found inside the shape: the field has no interior along the sample normals; "
             "check that the fit converged (losses.csv) or try --criterion depth for an exact SDF"
         )
-    return skeleton_from_candidates(samples, candidates, config, timings)
+    bridged = (_timed(timings, "closing", narrow_gap, sdf, samples, config.closing) if config.closing > 0
+               else None)
+    return skeleton_from_candidates(samples, candidates, config, timings, bridged)
 
 
 def skeleton_from_candidates(
-    samples: SurfaceSamples, candidates: Candidates, config: SkeletonConfig = SkeletonConfig(), timings=None
+    samples: SurfaceSamples, candidates: Candidates, config: SkeletonConfig = SkeletonConfig(), timings=None,
+    bridged: np.ndarray | None = None,
 ) -> Skeleton:
     """Coverage selection and skeletal mesh of given candidates: the stages after the tracing.
 
     ``samples`` are the points to cover (field frame) and ``candidates`` the balls; ``timings``
     (a dict of wall seconds per stage) is extended with ``selection`` and ``meshing``.
+    ``bridged`` (M,) bool marks the samples that may be left out of the meshing (they are
+    still covered; default none, see :func:`drskel.samples.narrow_gap`); those of the gaps
+    that change the topology are (:func:`drskel.meshing.closed_skeletal_mesh`), with
+    ``2 * config.closing`` as the gaps' link length.
     """
     timings = {} if timings is None else timings
+    bridged = np.zeros(len(samples), dtype=bool) if bridged is None else np.asarray(bridged, dtype=bool)
+    if bridged.shape != (len(samples),):
+        raise ValueError(f"bridged: expected one flag per sample, shape ({len(samples)},), got {bridged.shape}")
 
     diagonal = float(np.linalg.norm(samples.points.max(axis=0) - samples.points.min(axis=0)))
     delta = resolve_delta(
@@ -124,12 +147,21 @@ def skeleton_from_candidates(
         mip_gap=config.mip_gap,
     )
     chosen = selection.indices
-    mesh = _timed(timings, "meshing", skeletal_mesh, candidates.points[chosen], candidates.radius[chosen], samples.points, delta)
+    balls = candidates.points[chosen], candidates.radius[chosen]
+    if bridged.any():
+        # Both walls of a slot up to (2 - GAP_SLACK) * closing wide make one gap.
+        mesh, bridged = _timed(timings, "meshing", closed_skeletal_mesh, *balls, samples.points, delta, bridged,
+                               2 * config.closing)
+    else:
+        mesh = _timed(timings, "meshing", skeletal_mesh, *balls, samples.points, delta)
+    if config.connect:
+        mesh, _ = _timed(timings, "connecting", connect_components, mesh, candidates.points, candidates.radius, chosen)
     log.info(
-        "skeleton: %d samples, %d candidates, %d balls, %d edges, %d triangles (%.2f s)",
-        len(samples), len(candidates), len(chosen), len(mesh.edges), len(mesh.triangles), sum(timings.values()),
+        "skeleton: %d samples (%d bridged), %d candidates, %d balls, %d edges, %d triangles (%.2f s)",
+        len(samples), np.count_nonzero(bridged), len(candidates), len(chosen), len(mesh.edges), len(mesh.triangles),
+        sum(timings.values()),
     )
-    return Skeleton(samples, candidates, selection, mesh, delta, timings)
+    return Skeleton(samples, candidates, selection, mesh, delta, bridged, timings)
 
 
 def coverage_axis(points, normals, config: SkeletonConfig = SkeletonConfig()) -> Skeleton:
@@ -178,6 +210,7 @@ def write_skeleton(out_dir: str | Path, skeleton: Skeleton, normalization: Norma
         "counts": {
             "samples": len(samples),
             "samples_dropped": samples.dropped,
+            "samples_bridged": int(np.count_nonzero(skeleton.bridged)),
             "candidates": len(candidates),
             "balls": len(mesh.vertices),
             "edges": len(mesh.edges),
@@ -201,6 +234,23 @@ def write_skeleton(out_dir: str | Path, skeleton: Skeleton, normalization: Norma
     return summary
 
 
+def write_planar_field_skeleton(out: Path, field, skeleton: Skeleton, summary: dict) -> None:
+    """``skeleton.svg`` and the graph in ``skeleton.json`` of a 2D field's skeleton, in input units.
+
+    The outline drawn is the field's zero level set (:func:`drskel.outline.field_outline`):
+    the input's outline is not stored with the field.
+    """
+    from .outline import Outline, field_outline
+    from .pipeline import write_planar_skeleton
+
+    norm = field.normalization
+    outline = field_outline(field, source=str(out / "field.npz"))
+    outline = Outline(tuple(norm.from_unit(contour) for contour in outline.contours), source=outline.source)
+    mesh = SkeletalMesh(norm.from_unit(skeleton.mesh.vertices), norm.length_from_unit(skeleton.mesh.radii),
+                        skeleton.mesh.edges, skeleton.mesh.triangles)
+    write_planar_skeleton(Path(out), mesh, summary, outline)
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="python -m drskel.skeleton",
@@ -208,6 +258,8 @@ def build_parser() -> argparse.ArgumentParser:
     )
     parser.add_argument("field", type=Path, help="field.npz written by python -m drskel.fit")
     parser.add_argument("--out", type=Path, default=None, help="output folder (default: the field's folder)")
+    parser.add_argument("--preset", choices=sorted(SKELETON_PRESETS), default=None,
+                        help="skeleton settings to start from (default: glyph for a 2D field, fast for 3D)")
     add_runtime_arguments(parser)
     add_arguments(parser, SkeletonConfig, "skeleton")
     return parser
@@ -219,14 +271,17 @@ def main(argv: list[str] | None = None) -> int:
     from .field import load_field
 
     try:
-        config = SkeletonConfig(**overrides_from(args, SkeletonConfig))
+        overrides = overrides_from(args, SkeletonConfig)
         start(args)
         field = load_field(args.field)
+        config = skeleton_preset(args.preset if args.preset is not None else default_preset(field.dim), **overrides)
         skeleton = extract_skeleton(field, config)
     except (ValueError, BackendError) as error:
         parser.exit(2, f"{parser.prog}: error: {error}\n")
     out = args.out if args.out is not None else args.field.parent
-    write_skeleton(out, skeleton, field.normalization)
+    summary = write_skeleton(out, skeleton, field.normalization)
+    if field.dim == 2:
+        write_planar_field_skeleton(out, field, skeleton, summary)
     write_config(out / "skeleton_config.json", skeleton=config, field=str(args.field))
     log.info("wrote %s", out)
     return 0

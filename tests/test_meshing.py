@@ -127,3 +127,35 @@ def test_three_overlapping_balls_form_a_triangle(dim):
     mesh = meshing.skeletal_mesh(centers, radii, samples, delta=0.02)
     np.testing.assert_array_equal(mesh.triangles, [[0, 1, 2]])
     np.testing.assert_array_equal(mesh.edges, [[0, 1], [0, 2], [1, 2]])
+
+
+def test_connect_components_joins_pieces_along_the_overlapping_candidates():
+    # Candidates along a thin bar y = 0 (radius 0.02, 0.01 apart) and a separate blob far above it.
+    x = np.arange(0.0, 1.0001, 0.01)
+    bar = np.column_stack([x, np.zeros_like(x)])
+    blob = np.array([[0.5, 0.5], [0.51, 0.5]])
+    points = np.vstack([bar, blob])
+    radii = np.concatenate([np.full(len(bar), 0.02), [0.05, 0.05]])
+    # The skeleton: three balls of the bar, unconnected (the cover spaced them out), and the blob.
+    selected = np.array([0, 50, 100, len(bar)])
+    mesh = meshing.SkeletalMesh(points[selected], radii[selected], np.zeros((0, 2), np.int64), np.zeros((0, 3), np.int64))
+    joined, joins = meshing.connect_components(mesh, points, radii, selected)
+    assert joins == 2
+    n = len(joined.vertices)
+    betti = meshing_betti(joined)
+    assert betti == (2, 0)  # the bar in one piece, the blob apart: nothing overlaps across the gap
+    np.testing.assert_array_equal(joined.vertices[:4], mesh.vertices)
+    # Only bar candidates were added: a chain of them between the three balls (steps of at most a radius).
+    assert np.all(joined.vertices[4:, 1] == 0) and np.allclose(joined.radii[4:], 0.02)
+    assert 1.0 / 0.02 - 3 <= n - 4 <= len(bar) - 3
+    # Nothing to join: the same mesh back.
+    again, none = meshing.connect_components(joined, np.vstack([points, joined.vertices[4:]]),
+                                             np.concatenate([radii, joined.radii[4:]]),
+                                             np.concatenate([selected, len(points) + np.arange(n - 4)]))
+    assert none == 0
+
+
+def meshing_betti(mesh):
+    from drskel.metrics import betti_numbers
+
+    return betti_numbers(len(mesh.vertices), mesh.edges, mesh.triangles)

@@ -256,3 +256,20 @@ def test_outline_validation():
         Outline(())
     with pytest.raises(InputError, match="rasterize needs shape"):
         rasterize(Outline((circle((0, 0), 1.0),)))
+
+
+def test_field_outline_traces_the_zero_level_set_with_holes_clockwise():
+    from drskel import sdf
+    from drskel.outline import field_outline
+
+    ring = field_outline(sdf.Annulus(0.5, 0.2), resolution=256)
+    assert len(ring.contours) == 2
+    outer, inner = sorted(ring.contours, key=lambda c: -np.abs(c).max())
+    np.testing.assert_allclose(np.linalg.norm(outer, axis=1), 0.7, atol=2e-3)
+    np.testing.assert_allclose(np.linalg.norm(inner, axis=1), 0.3, atol=2e-3)
+    assert ring.signed_areas()[0] * ring.signed_areas()[1] < 0
+    assert sorted(ring.signed_areas()) == pytest.approx([-np.pi * 0.3**2, np.pi * 0.7**2], rel=1e-3)
+    with pytest.raises(ValueError, match="2D"):
+        field_outline(sdf.Torus(0.5, 0.1))
+    with pytest.raises(ValueError, match="zero level set"):
+        field_outline(sdf.Sphere((3.0, 3.0), 0.5))

@@ -12,6 +12,8 @@ from drskel import backend, sdf
 from drskel.backend import ALIGNMENT, aligned_copy
 from drskel.samples import (
     SurfaceSamples,
+    narrow_gap,
+    small_cavities,
     project,
     repulsion_constants,
     sample_surface,
@@ -238,3 +240,38 @@ class WrongGradient:
 def test_errors_say_what_to_fix(field, kwargs, message):
     with pytest.raises(ValueError, match=message):
         sample_surface(field, **{"count": 500, **kwargs})
+
+
+# A bar cut across by a slot GAP wide at x = 0.
+GAP = 0.04
+HALVES = sdf.Union((sdf.Box((-0.3 - GAP / 2, 0.0), (0.3, 0.1)), sdf.Box((0.3 + GAP / 2, 0.0), (0.3, 0.1))))
+
+
+def test_narrow_gap_flags_the_walls_of_a_slot_only():
+    samples = sample_surface(HALVES, 4000, seed=0)
+    wall = (np.abs(samples.points[:, 0]) < GAP / 2 + 1e-4) & (np.abs(samples.points[:, 1]) < 0.1 - 0.02)
+    flagged = narrow_gap(HALVES, samples, 0.03)
+    assert wall.sum() >= 10
+    # Every sample of both walls away from their ends, and nothing away from the slot.
+    assert flagged[wall].all()
+    assert np.abs(samples.points[flagged, 0]).max() < GAP / 2 + 1e-4
+    # A probe ball that fits in the slot flags nothing.
+    assert not narrow_gap(HALVES, samples, 0.015).any()
+
+
+def test_small_cavities_are_the_holes_smaller_than_the_size_not_the_islands():
+    pinhole = sdf.Annulus(0.3, 0.27)  # a disk of radius 0.57 with a hole of radius 0.03
+    speck = sdf.Union((pinhole, sdf.Sphere((0.75, 0.0), 0.03)))  # and an island of the same size beside it
+    samples = sample_surface(speck, 4000, seed=0)
+    radius = np.linalg.norm(samples.points, axis=1)
+    hole = radius < 0.1
+    cavity = small_cavities(speck, samples, 0.04)
+    assert hole.sum() >= 10 and (cavity == hole).all()
+    assert not small_cavities(speck, samples, 0.02).any()
+    assert (narrow_gap(speck, samples, 0.04) == hole).all()
+
+
+def test_narrow_gap_rejects_a_bad_radius():
+    samples = sample_surface(DISK, 200, seed=0, repulsion=False)
+    with pytest.raises(ValueError, match="closing"):
+        narrow_gap(DISK, samples, 0.0)

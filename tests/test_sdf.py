@@ -82,3 +82,30 @@ def test_sphere_mesh_errors():
         sdf.sphere_mesh(np.zeros((2, 3)), np.array([0.1, -0.1]), edges=[(0, 1)])
     with pytest.raises(ValueError, match="expected \\(n, 3\\)"):
         sdf.sphere_mesh(np.zeros((2, 2)), np.array([0.1, 0.1]))
+
+
+@pytest.mark.parametrize("dim", [2, 3])
+def test_box_is_the_exact_distance_with_its_derivative(dim):
+    box = sdf.Box((0.1, -0.2, 0.05)[:dim], (0.4, 0.2, 0.3)[:dim])
+    points = np.random.default_rng(3).uniform(-1.0, 1.0, (2000, dim))
+    u, grad = sdf.evaluate(box, points, double=True)
+    q = np.abs(points - box.center) - box.half_sizes
+    expected = np.linalg.norm(np.maximum(q, 0), axis=1) + np.minimum(q.max(axis=1), 0)
+    np.testing.assert_allclose(u, expected, atol=1e-12)
+    h = 1e-6
+    numeric = np.stack([(sdf.evaluate(box, points + h * e, True)[0] - sdf.evaluate(box, points - h * e, True)[0])
+                        / (2 * h) for e in np.eye(dim)], axis=1)
+    # Away from the medial axis inside and the box's edges, where the distance has a kink.
+    smooth = np.abs(np.sort(q, axis=1)[:, -1] - np.sort(q, axis=1)[:, -2]) > 1e-3
+    np.testing.assert_allclose(grad[smooth], numeric[smooth], atol=1e-5)
+    with pytest.raises(ValueError, match="half sizes"):
+        sdf.Box((0.0, 0.0), (0.1, 0.0))
+
+
+def test_annulus_is_the_exact_distance():
+    ring = sdf.Annulus(0.5, 0.1)
+    points = np.random.default_rng(4).uniform(-1.0, 1.0, (1000, 2))
+    u, grad = sdf.evaluate(ring, points, double=True)
+    radius = np.linalg.norm(points, axis=1)
+    np.testing.assert_allclose(u, np.abs(radius - 0.5) - 0.1, atol=1e-12)
+    np.testing.assert_allclose(grad, np.sign(radius - 0.5)[:, None] * points / radius[:, None], atol=1e-12)

@@ -81,6 +81,48 @@ def test_disk_in_2d():
     assert np.linalg.norm(skeleton.mesh.vertices - [0.1, -0.1], axis=1).max() < 0.05
 
 
+@pytest.mark.parametrize("closing", [0.0, 0.04])
+def test_closing_fills_a_small_hole_and_keeps_a_large_one(closing):
+    config = SkeletonConfig(**{**EXACT, "samples": 3000, "closing": closing})
+    pinhole = extract_skeleton(sdf.Annulus(0.3, 0.27), config)  # hole radius 0.03
+    ring = extract_skeleton(sdf.Annulus(0.5, 0.15), config)  # hole radius 0.35
+    assert pinhole.betti == ((1, 0) if closing else (1, 1))
+    assert ring.betti == (1, 1) and not ring.bridged.any()
+    assert pinhole.bridged.any() == bool(closing)
+
+
+def test_closing_bridges_a_narrow_slot():
+    # A bar cut across by a slot 0.06 wide, as a broken stroke.
+    halves = sdf.Union((sdf.Box((-0.33, 0.0), (0.3, 0.1)), sdf.Box((0.33, 0.0), (0.3, 0.1))))
+    open_ = extract_skeleton(halves, SkeletonConfig(**{**EXACT, "samples": 3000}))
+    closed = extract_skeleton(halves, SkeletonConfig(**{**EXACT, "samples": 3000, "closing": 0.045}))
+    assert open_.betti == (2, 0)
+    assert closed.betti == (1, 0)
+    # Only the slot's walls are left out of the meshing, not the bar's sides next to it.
+    bridged = closed.samples.points[closed.bridged]
+    assert np.abs(bridged[:, 0]).max() < 0.031 and np.abs(bridged[:, 1]).max() < 0.1 + 1e-6
+    crossing = np.prod(np.sign(closed.mesh.vertices[closed.mesh.edges, 0]), axis=1) < 0
+    assert crossing.any()
+
+
+def test_closing_leaves_a_notch_open_without_ringing_its_bottom():
+    # A comb: two teeth on a base, 0.06 apart; bridging the notch between them would only add triangles
+    # (and, without its bottom's samples, a spurious loop around the bottom).
+    comb = sdf.Union((sdf.Box((0.0, -0.2), (0.4, 0.1)), sdf.Box((-0.08, 0.1), (0.05, 0.2)),
+                      sdf.Box((0.08, 0.1), (0.05, 0.2))))
+    skeleton = extract_skeleton(comb, SkeletonConfig(**{**EXACT, "samples": 3000, "closing": 0.045}))
+    assert skeleton.betti == (1, 0)
+    assert not skeleton.bridged.any()
+
+
+def test_closing_leaves_concave_corners_alone():
+    # An L: two bars meeting at a right angle, one concave corner.
+    ell = sdf.Union((sdf.Box((0.0, -0.3), (0.4, 0.1)), sdf.Box((-0.3, 0.1), (0.1, 0.4))))
+    skeleton = extract_skeleton(ell, SkeletonConfig(**{**EXACT, "samples": 3000, "closing": 0.03}))
+    assert not skeleton.bridged.any()
+    assert skeleton.betti == (1, 0)
+
+
 def test_outputs_in_input_coordinates(torus_skeleton, tmp_path):
     norm = Normalization(np.array([10.0, 0.0, -2.0]), 0.5)
     summary = write_skeleton(tmp_path, torus_skeleton, norm)
@@ -99,6 +141,8 @@ def test_bad_parameters_are_reported():
         SkeletonConfig(delta=0.0)
     with pytest.raises(ValueError, match="samples"):
         SkeletonConfig(samples=5)
+    with pytest.raises(ValueError, match="closing"):
+        SkeletonConfig(closing=-0.01)
 
 
 def test_field_without_surface_in_the_box():
@@ -129,3 +173,26 @@ def test_skeleton_command_on_a_saved_field(tmp_path):
     bad = subprocess.run([sys.executable, "-m", "drskel.skeleton", str(tmp_path / "field.npz"), "--delta", "-1"],
                          capture_output=True, text=True, timeout=600)
     assert bad.returncode == 2 and "delta" in bad.stderr and "Traceback" not in bad.stderr
+
+
+def test_skeleton_command_on_a_2d_field_uses_the_glyph_settings_and_draws_the_svg(tmp_path):
+    import subprocess
+    import sys
+
+    from drskel import pretrained
+    from drskel.field import FieldSpec, NeuralField
+
+    spec = FieldSpec(dim=2)
+    NeuralField(spec, pretrained.sphere_params(spec), Normalization(np.array([50.0, 40.0]), 0.02)).save(
+        tmp_path / "field.npz")
+    command = [sys.executable, "-m", "drskel.skeleton", str(tmp_path / "field.npz"), "--repulsion-iterations", "10"]
+    result = subprocess.run(command, capture_output=True, text=True, timeout=600)
+    assert result.returncode == 0, result.stderr
+    summary = json.loads((tmp_path / "skeleton.json").read_text())
+    # The glyph preset's delta is 1.5 % of the samples' diagonal (2 sqrt(2) x 0.5 in the unit box), not 0.05.
+    assert summary["delta"]["unit_box"] == pytest.approx(0.015 * 2 * np.sqrt(2) * 0.5, rel=0.02)
+    assert summary["graph"]["vertices"] and summary["frame"]["image_shape"] is None
+    # The disk of radius 0.5 / 0.02 = 25 input units around (50, 40): its skeleton is the centre.
+    np.testing.assert_allclose(np.mean(summary["graph"]["vertices"], axis=0), [50.0, 40.0], atol=1.5)
+    svg = (tmp_path / "skeleton.svg").read_text()
+    assert 'id="outline"' in svg and 'id="edges"' in svg
