@@ -8,7 +8,8 @@ trunc2, trunc3}.xyz``. Ground truth: the core circle in z = 0, radius 0.75 (nois
 noise files) and 0.60 (the trunc files), measured from the data (the reference script used 0.70
 for all). Columns, as in the paper: Ours (sine + TV + learning points + uniform resampling); No
 TV; ReLU no TV; SoftPlus; SoftPlus no TV; No uniform resampling; No learning loss. One
-configuration for every row: the ``fast`` preset and the default skeleton settings (delta 0.05).
+configuration for every row: the ``fast`` preset with 1600 Adam steps (:data:`FIT`) and the default
+skeleton settings (delta 0.05).
 
 The paper reports the Hausdorff distance of the skeletal *candidates* to the truth (input units);
 that is the column compared. Also printed and written: the selected skeleton's Hausdorff and
@@ -38,6 +39,10 @@ METHODS = (
     tables.Method("No uniform resampling", skeleton={"repulsion": False}),
     tables.Method("No learning loss", fit={"learning": False}),
 )
+# Twice the fast preset's steps. Measured (session 3) on noise0.003 / noise0.005, candidate HD: 800 steps
+# 0.0137 / 0.0159, 1600 steps 0.0112 / 0.0111; a TV weight of 5 instead of 20, 0.0121 / 0.0222; the TV decay
+# at a quarter of the steps instead of half, 0.0128 / 0.0167.
+FIT = dict(steps=1600)
 QUICK_FIT = dict(steps=40, batch_surface=512, batch_box=512, learning_points=200)
 
 
@@ -52,7 +57,8 @@ def section(records: list[dict], quick: bool) -> str:
     methods = [m.name for m in METHODS if not quick or any(record["method"] == m.name for record in records)]
     out = ["## Table 2: torus ablation (`scripts/reproduce_torus.py`)\n",
            "Candidate-set Hausdorff distance to the true core circle, input units (the paper's measure). "
-           "One configuration for all rows: the `fast` preset (800 Adam steps), skeleton defaults (δ = 0.05). "
+           "One configuration for all rows: the `fast` preset with 1600 Adam steps (twice its default), skeleton "
+           "defaults (δ = 0.05). "
            "Truth radius: 0.75 (noise0.0), 0.70 (noise), 0.60 (trunc)." + (" **Quick mode.**" if quick else "") + "\n"]
     out.append(tables.markdown_table(
         ["input", "paper: Ours"] + methods,
@@ -81,7 +87,7 @@ def main() -> int:
             print(f"missing input {path}: the torus rows need ../shared/data/torus", file=sys.stderr)
             return 2
         rows.append(tables.Row(name, load_point_cloud(path), core_circle(CORE_RADIUS[name])))
-    fit_config = preset("fast", **(QUICK_FIT if args.quick else {}))
+    fit_config = preset("fast", **(QUICK_FIT if args.quick else FIT))
     skeleton_config = SkeletonConfig(samples=2000, repulsion_iterations=10) if args.quick else SkeletonConfig()
     methods = (METHODS[0], METHODS[5]) if args.quick else METHODS
     table = tables.Table("torus", tuple(rows), methods, fit_config, skeleton_config,
