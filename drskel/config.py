@@ -122,8 +122,18 @@ class SkeletonConfig:
     )
     connect: bool = option(
         False,
-        "join skeleton pieces that lie in one piece of the shape, as the overlapping candidate balls show, by the "
-        "shortest chains of candidates (for thin parts the minimal cover spaces out)",
+        "join skeleton pieces that lie in one piece of the shape, and ends to the loops the cover broke, by the "
+        "shortest chains of candidates inside the shape (for thin parts the minimal cover spaces out)",
+    )
+    prune_angle: float = option(
+        0.0,
+        "remove the skeleton's ends that run into corners: end balls whose covered samples' normals span less "
+        "than this many degrees, repeatedly along the spur (the theta of the theta-medial axis; 0: off)",
+    )
+    support_distance: float = option(
+        0.0,
+        "skip the pieces of the zero level set that no input point is this close to (unit-box lengths): ghost "
+        "blobs of the fit (0: off; needs the input points, as in the pipeline)",
     )
     time_limit: float = option(60.0, "MILP time limit in seconds (then the best cover found, or greedy)")
     mip_gap: float = option(1e-4, "relative MILP gap at which HiGHS stops")
@@ -136,6 +146,10 @@ class SkeletonConfig:
             raise ValueError(f"merge_radius: expected >= 0, got {self.merge_radius}")
         if not self.closing >= 0:
             raise ValueError(f"closing: expected a probe radius >= 0 (0 turns it off), got {self.closing}")
+        if not 0 <= self.prune_angle <= 180:
+            raise ValueError(f"prune_angle: expected degrees in [0, 180] (0 turns it off), got {self.prune_angle}")
+        if not self.support_distance >= 0:
+            raise ValueError(f"support_distance: expected a length >= 0 (0 turns it off), got {self.support_distance}")
         if self.time_limit <= 0:
             raise ValueError(f"time_limit: expected a positive number of seconds, got {self.time_limit}")
         from .selection import check_delta
@@ -161,8 +175,16 @@ SKELETON_PRESETS: dict[str, dict] = {
     # Betti numbers nor the Hausdorff error of any of 7 glyphs that were right.
     # Eroded hairlines split where the minimal cover spaces its balls out; joining the pieces along the
     # candidates (connect) mended 2 of 7 eroded glyphs that were split (serif '2', '%'), and changed none of 5
-    # that were right. The other splits are in the fit: the candidates do not connect there either.
-    "glyph": dict(samples=2000, delta_fraction=0.015, closing=0.03, connect=True),
+    # that were right. Linking the candidates by the field along their segment (not by a deep overlap) and
+    # joining the ends that close a broken loop round a real hole took the glyph benchmark's erosion from
+    # 85 % to 95 % of the clean topology, and its spurious endpoints from 32 to 22 (320 conditions).
+    # A minimal cover puts a ball in each corner of a stroke's cut end, and the skeleton then ends in the
+    # corner, not at the stroke's end: 150 degrees is the theta of that benchmark's reference axis (the usual
+    # theta-medial axis). A short fit sometimes closes a blob off the glyph (7-33 px away from the outline):
+    # 0.05 (7 px) skips them. Together, on the same 320 fits: spurious endpoints 78 -> 32, Hausdorff error of
+    # the clean glyphs 0.039 -> 0.029 of the diagonal, no topology lost.
+    "glyph": dict(samples=2000, delta_fraction=0.015, closing=0.03, connect=True, prune_angle=150.0,
+                  support_distance=0.05),
 }
 
 

@@ -288,7 +288,7 @@ def pipeline(
     timings["fit"] = fit.seconds
     skeleton = None
     if not fit_only and fit.checkpoint is None:
-        skeleton = extract_skeleton(fit.field, skeleton_config)
+        skeleton = extract_skeleton(fit.field, skeleton_config, support=unit_cloud.points)
         timings.update(skeleton.timings)
 
     out = None

@@ -132,6 +132,14 @@ class SurfaceSamples:
     def __len__(self) -> int:
         return self.points.shape[0]
 
+    def subset(self, keep) -> "SurfaceSamples":
+        """The samples where ``keep`` ((M,) bool) is True, with the same parameters."""
+        keep = np.asarray(keep, dtype=bool)
+        if keep.shape != (len(self),):
+            raise ValueError(f"keep: expected one flag per sample, shape ({len(self)},), got {keep.shape}")
+        return dataclasses.replace(self, points=self.points[keep], normals=self.normals[keep],
+                                   residual=self.residual[keep])
+
 
 class Projection(NamedTuple):
     """Result of :func:`project` on N points (numpy, float64)."""
@@ -512,26 +520,34 @@ CAVITY_EXTENT = 3.0
 CLUSTER_SPACINGS = 4.0
 
 
+def sample_clusters(points: np.ndarray, link: float) -> tuple[int, np.ndarray]:
+    """Clusters of samples: the connected components of the graph linking samples less than
+    ``link`` and ``CLUSTER_SPACINGS`` median nearest-neighbour distances apart.
+
+    Returns the number of clusters and each sample's cluster, (M,) int.
+    """
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+
+    tree = cKDTree(points)
+    spacing = float(np.median(tree.query(points, k=2)[0][:, 1])) if len(points) > 1 else link
+    pairs = tree.query_pairs(min(link, CLUSTER_SPACINGS * spacing), output_type="ndarray")
+    graph = coo_matrix((np.ones(len(pairs)), (pairs[:, 0], pairs[:, 1])), shape=(len(points),) * 2)
+    return connected_components(graph, directed=False)
+
+
 def small_cavities(sdf, samples: SurfaceSamples, size: float) -> np.ndarray:
     """Samples of the clusters that bound a cavity less than ``size`` deep, (M,) bool.
 
-    Clusters are the connected components of the graph linking samples less than ``size``
-    and ``CLUSTER_SPACINGS`` median nearest-neighbour distances apart. A cluster bounds a
+    Clusters are those of :func:`sample_clusters` with ``size`` as the link. A cluster bounds a
     small cavity when its normals point towards its centroid (mean cosine above
     ``GAP_FACING``: 1 around a round hole, about 0 for a piece of a wall), the
     centroid is in the cavity, outside the shape, at a distance below ``size`` from its wall
     (``0 < u < size``: a ball of radius ``size`` does not fit there), and no sample is farther
     than ``CAVITY_EXTENT * size`` from it.
     """
-    from scipy.sparse import coo_matrix
-    from scipy.sparse.csgraph import connected_components
-
     points, normals = samples.points, samples.normals
-    tree = cKDTree(points)
-    spacing = float(np.median(tree.query(points, k=2)[0][:, 1])) if len(points) > 1 else size
-    pairs = tree.query_pairs(min(size, CLUSTER_SPACINGS * spacing), output_type="ndarray")
-    graph = coo_matrix((np.ones(len(pairs)), (pairs[:, 0], pairs[:, 1])), shape=(len(points),) * 2)
-    count, label = connected_components(graph, directed=False)
+    count, label = sample_clusters(points, size)
     sizes = np.bincount(label, minlength=count)
     centroid = np.stack([np.bincount(label, points[:, k], count) for k in range(points.shape[1])], axis=1)
     centroid /= sizes[:, None]
@@ -543,3 +559,35 @@ def small_cavities(sdf, samples: SurfaceSamples, size: float) -> np.ndarray:
     depth, _ = evaluate(sdf, centroid)
     small = (towards / sizes > GAP_FACING) & (extent < CAVITY_EXTENT * size) & (depth > 0) & (depth < size)
     return small[label]
+
+
+def unsupported(samples: SurfaceSamples, support, distance: float) -> np.ndarray:
+    """Samples of the pieces of the zero level set that no input point supports, (M,) bool.
+
+    A fit can close a small surface away from the data (a ghost blob of a SIREN): its
+    samples form a cluster (:func:`sample_clusters`, linked at ``distance``: a few sample
+    spacings) none of whose samples is within ``distance`` of a point of ``support``. A
+    piece of surface that the fit completes where the data are missing hangs on the
+    supported surface, in its cluster, and is kept.
+
+    Parameters
+    ----------
+    samples : SurfaceSamples
+        Surface samples (M points), in the field's frame.
+    support : array_like, shape (N, dim)
+        The input points, in the same frame.
+    distance : float
+        Largest distance (> 0) from a supported cluster's nearest sample to the input.
+    """
+    support = np.asarray(support, dtype=np.float64)
+    if support.ndim != 2 or support.shape[1] != samples.dim or len(support) == 0:
+        raise ValueError(f"support: expected input points of shape (N >= 1, {samples.dim}), got {support.shape}")
+    if not (np.isfinite(distance) and distance > 0):
+        raise ValueError(f"distance: expected a positive length in unit-box lengths, got {distance!r}")
+    if len(samples) == 0:
+        return np.zeros(0, dtype=bool)
+    count, label = sample_clusters(samples.points, distance)
+    near, _ = cKDTree(support).query(samples.points, distance_upper_bound=distance)
+    supported = np.zeros(count, dtype=bool)
+    supported[label[np.isfinite(near)]] = True
+    return ~supported[label]

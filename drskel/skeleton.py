@@ -27,9 +27,9 @@ from .config import (
 )
 from .export import write_json, write_points_ply, write_skeleton_obj, write_skeleton_ply
 from .input import Normalization
-from .meshing import SkeletalMesh, closed_skeletal_mesh, connect_components, skeletal_mesh
+from .meshing import SkeletalMesh, closed_skeletal_mesh, connect_components, prune_corner_spurs, skeletal_mesh
 from .metrics import betti_numbers
-from .samples import SurfaceSamples, narrow_gap, sample_surface
+from .samples import SurfaceSamples, narrow_gap, sample_surface, unsupported
 from .selection import Selection, resolve_delta, select_cover
 
 log = logging.getLogger(__name__)
@@ -49,7 +49,8 @@ class Skeleton:
         The minimal cover: indices into ``candidates``, MILP status, objective, bound, gap.
     mesh : SkeletalMesh
         The skeletal mesh: the selected balls (vertices, radii, edges, triangles) in the order
-        of ``selection.indices``, then the candidates added to join its pieces (``connect``).
+        of ``selection.indices``, then the candidates added to join its pieces (``connect``),
+        less the end balls pruned from corners (``prune_angle``).
     delta : float
         The coverage dilation used.
     bridged : numpy.ndarray, shape (M,), bool
@@ -57,6 +58,11 @@ class Skeleton:
         changes the topology (all False when off).
     timings : dict
         Wall seconds per stage.
+    pruned : int
+        Balls removed from the skeleton's ends as corner spurs (``prune_angle``).
+    unsupported : int
+        Surface samples skipped as pieces of the zero level set away from the input
+        (``support_distance``); they are not in ``samples``.
     """
 
     samples: SurfaceSamples
@@ -66,6 +72,8 @@ class Skeleton:
     delta: float
     bridged: np.ndarray
     timings: dict
+    pruned: int = 0
+    unsupported: int = 0
 
     @property
     def betti(self) -> tuple[int, int]:
@@ -81,11 +89,14 @@ def _timed(timings: dict, name: str, function, *args, **kwargs):
     return result
 
 
-def extract_skeleton(sdf, config: SkeletonConfig | None = None) -> Skeleton:
+def extract_skeleton(sdf, config: SkeletonConfig | None = None, support=None) -> Skeleton:
     """Run sampling, tracing, selection and meshing on ``sdf`` (frame: the box [-1, 1]^dim).
 
     ``config`` defaults to the skeleton settings of the preset of the field's dimension
-    (:func:`drskel.config.default_preset`: ``glyph`` in 2D, ``fast`` in 3D).
+    (:func:`drskel.config.default_preset`: ``glyph`` in 2D, ``fast`` in 3D). ``support``
+    (N, dim) are the input points in the field's frame: with ``config.support_distance``,
+    the pieces of the zero level set that none of them is near are skipped
+    (:func:`drskel.samples.unsupported`); without it, every piece is skeletonised.
     """
     config = skeleton_preset(default_preset(sdf.dim)) if config is None else config
     timings = {}
@@ -101,6 +112,12 @@ def extract_skeleton(sdf, config: SkeletonConfig | None = None) -> Skeleton:
         repulsion_iterations=config.repulsion_iterations,
         neighbours=config.neighbours,
     )
+    ghost = (_timed(timings, "support", unsupported, samples, support, config.support_distance)
+             if config.support_distance > 0 and support is not None else np.zeros(len(samples), dtype=bool))
+    if ghost.any():
+        log.info("support: %d of %d samples lie on pieces of the zero level set away from the input, skipped",
+                 np.count_nonzero(ghost), len(samples))
+        samples = samples.subset(~ghost)
     traced = _timed(timings, "tracing", trace_candidates, sdf, samples, criterion=config.criterion, radius=config.radius)
     candidates = _timed(timings, "merging", merge_candidates, traced, config.merge_radius)
     if len(candidates) == 0:
@@ -110,12 +127,13 @@ def extract_skeleton(sdf, config: SkeletonConfig | None = None) -> Skeleton:
         )
     bridged = (_timed(timings, "closing", narrow_gap, sdf, samples, config.closing) if config.closing > 0
                else None)
-    return skeleton_from_candidates(samples, candidates, config, timings, bridged)
+    skeleton = skeleton_from_candidates(samples, candidates, config, timings, bridged, sdf)
+    return dataclasses.replace(skeleton, unsupported=int(np.count_nonzero(ghost)))
 
 
 def skeleton_from_candidates(
     samples: SurfaceSamples, candidates: Candidates, config: SkeletonConfig = SkeletonConfig(), timings=None,
-    bridged: np.ndarray | None = None,
+    bridged: np.ndarray | None = None, sdf=None,
 ) -> Skeleton:
     """Coverage selection and skeletal mesh of given candidates: the stages after the tracing.
 
@@ -124,7 +142,8 @@ def skeleton_from_candidates(
     ``bridged`` (M,) bool marks the samples that may be left out of the meshing (they are
     still covered; default none, see :func:`drskel.samples.narrow_gap`); those of the gaps
     that change the topology are (:func:`drskel.meshing.closed_skeletal_mesh`), with
-    ``2 * config.closing`` as the gaps' link length.
+    ``2 * config.closing`` as the gaps' link length. ``sdf``, the field (optional), tells
+    :func:`drskel.meshing.connect_components` which candidates see each other inside the shape.
     """
     timings = {} if timings is None else timings
     bridged = np.zeros(len(samples), dtype=bool) if bridged is None else np.asarray(bridged, dtype=bool)
@@ -155,13 +174,18 @@ def skeleton_from_candidates(
     else:
         mesh = _timed(timings, "meshing", skeletal_mesh, *balls, samples.points, delta)
     if config.connect:
-        mesh, _ = _timed(timings, "connecting", connect_components, mesh, candidates.points, candidates.radius, chosen)
+        mesh, _ = _timed(timings, "connecting", connect_components, mesh, candidates.points, candidates.radius, chosen,
+                         sdf, delta, config.closing)
+    pruned = 0
+    if config.prune_angle > 0:
+        mesh, pruned = _timed(timings, "pruning", prune_corner_spurs, mesh, samples.points, samples.normals, delta,
+                              config.prune_angle)
     log.info(
-        "skeleton: %d samples (%d bridged), %d candidates, %d balls, %d edges, %d triangles (%.2f s)",
-        len(samples), np.count_nonzero(bridged), len(candidates), len(chosen), len(mesh.edges), len(mesh.triangles),
-        sum(timings.values()),
+        "skeleton: %d samples (%d bridged), %d candidates, %d balls (%d pruned), %d edges, %d triangles (%.2f s)",
+        len(samples), np.count_nonzero(bridged), len(candidates), len(mesh.vertices), pruned, len(mesh.edges),
+        len(mesh.triangles), sum(timings.values()),
     )
-    return Skeleton(samples, candidates, selection, mesh, delta, bridged, timings)
+    return Skeleton(samples, candidates, selection, mesh, delta, bridged, timings, pruned)
 
 
 def coverage_axis(points, normals, config: SkeletonConfig = SkeletonConfig()) -> Skeleton:
@@ -211,8 +235,10 @@ def write_skeleton(out_dir: str | Path, skeleton: Skeleton, normalization: Norma
             "samples": len(samples),
             "samples_dropped": samples.dropped,
             "samples_bridged": int(np.count_nonzero(skeleton.bridged)),
+            "samples_unsupported": skeleton.unsupported,
             "candidates": len(candidates),
             "balls": len(mesh.vertices),
+            "balls_pruned": skeleton.pruned,
             "edges": len(mesh.edges),
             "triangles": len(mesh.triangles),
             "uncovered_samples": len(selection.uncovered),

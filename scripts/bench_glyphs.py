@@ -12,7 +12,8 @@ rasterised, degraded (:mod:`drskel.degrade`, seeded), and skeletonised three way
   skeletonised by :func:`drskel.pipeline.pipeline`: the ``glyph`` presets with
   :data:`BENCH_FIT` and :data:`BENCH_SKELETON` on top (200 Adam steps of 512 + 512 points,
   2000 surface samples with 30 repulsion iterations, δ = 0.035, ``criterion = depth``; the
-  preset's closing of 0.03, i.e. 4.2 px, and its joining of split pieces, see
+  preset's closing of 0.03, i.e. 4.2 px, its joining of split pieces and broken loops, its
+  pruning of corner spurs at 150° and its skipping of ghost blobs 0.05 from the outline, see
   :data:`drskel.config.SKELETON_PRESETS`), one
   configuration for every glyph and degradation; ``--fit`` / ``--skeleton`` override it.
 
@@ -27,7 +28,11 @@ tuning set (not used to choose): δ = 0.045 73 % (against 80 %); 400 steps of 10
 first full run, designed by looking at 13 of its failures and 7 of its successes (benchmark
 glyphs, not the tuning set, so this benchmark is not blind to it); its value, 0.03, was the first
 tried with the final design, and 0.02 to 0.035 gave the same Betti numbers on those 20 with an
-earlier design.
+earlier design. The pruning of corner spurs, the skipping of ghost blobs, the field's test of
+the joining's links and the joining of broken loops came after the third full run, designed by
+looking at the spurious endpoints and topology failures of that run (its fits cached, the
+skeleton stage rerun on them): the benchmark is not blind to them either. The pruning's angle is
+the reference's θ; the ghost distance (0.05) was the first value tried.
 
 The one cleaning step, the same for all methods: isolated ink components of area below
 ``--min-area`` (50 px²: stains, never a glyph's dot) are removed, from the binary image
@@ -439,6 +444,12 @@ def contact_sheet(path: Path, tiles: list[dict]) -> None:
     plt.close(fig)
 
 
+def changed_fields(settings) -> dict:
+    """The fields of a config dataclass that differ from the class's defaults."""
+    return {field.name: getattr(settings, field.name) for field in dataclasses.fields(settings)
+            if getattr(settings, field.name) != field.default}
+
+
 def parse_overrides(items: list[str], cls) -> dict:
     """``key=value`` pairs for fields of a config dataclass, typed like the field's default."""
     fields = {f.name: f for f in dataclasses.fields(cls)}
@@ -508,11 +519,8 @@ def main(argv: list[str] | None = None) -> int:
     meta = dict(command="--quick" if args.quick else " ".join(sys.argv[1:]) or "defaults", glyphs=len(jobs),
                 fonts=f"{args.sans.name}, {args.serif.name}", conditions=conditions, rows=len(rows), wall_s=wall,
                 workers=args.workers, threads=args.threads, sweep_glyphs=args.sweep_glyphs,
-                fit={k: v for k, v in dataclasses.asdict(config.preset("glyph", **jobs[0].fit_overrides)).items()
-                     if k in ("steps", "batch_surface", "batch_box", "learning_points", "lr", "seed")},
-                skeleton={k: v for k, v in dataclasses.asdict(
-                    config.skeleton_preset("glyph", **jobs[0].skeleton_overrides)).items()
-                    if k in ("samples", "delta", "delta_fraction", "repulsion_iterations", "criterion", "closing", "connect")})
+                fit=changed_fields(config.preset("glyph", **jobs[0].fit_overrides)),
+                skeleton=changed_fields(config.skeleton_preset("glyph", **jobs[0].skeleton_overrides)))
     summary = summarise(rows, "medium")
     sweep = [e for s in ("light", "medium", "heavy")
              for e in summarise([r for r in rows if r["glyph"] in args.sweep_glyphs], s) if e["degradation"] != CLEAN]

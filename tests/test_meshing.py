@@ -155,6 +155,64 @@ def test_connect_components_joins_pieces_along_the_overlapping_candidates():
     assert none == 0
 
 
+def broken_ring(radius, step_degrees, every, first, last):
+    """Candidates every ``step_degrees`` on a circle (radii 0.1) and the skeleton: an open chain of
+    every ``every``-th of them from index ``first`` to ``last``."""
+    angle = np.radians(np.arange(0, 360, step_degrees))
+    points = radius * np.column_stack([np.cos(angle), np.sin(angle)])
+    radii = np.full(len(points), 0.1)
+    selected = np.arange(first, last + 1, every)
+    chain = np.column_stack([np.arange(len(selected) - 1), np.arange(1, len(selected))])
+    return meshing.SkeletalMesh(points[selected], radii[selected], chain, np.zeros((0, 3), np.int64)), points, radii, selected
+
+
+def test_connect_components_closes_a_loop_that_the_cover_broke():
+    # A ring (centre radius 0.5, half-width 0.1); candidates every 2 degrees on its axis, the skeleton an
+    # open chain of every tenth of them: its two ends, 40 degrees apart, lie on the ring's one loop.
+    from drskel import sdf
+
+    mesh, points, radii, selected = broken_ring(0.5, 2.0, 10, 10, 170)
+    closed, joins = meshing.connect_components(mesh, points, radii, selected, sdf.Annulus(0.5, 0.1), 0.01)
+    assert joins == 1 and meshing_betti(closed) == (1, 1)
+    # Through candidates of the gap (chords of at most twice the dilated radius, inside the ring).
+    added = np.degrees(np.arctan2(closed.vertices[len(selected):, 1], closed.vertices[len(selected):, 0]))
+    assert len(added) >= 1 and np.all(np.abs(added) < 20)
+    # Without the field, the ends are left alone (the pieces are joined only).
+    assert meshing.connect_components(mesh, points, radii, selected)[1] == 0
+
+
+@pytest.mark.parametrize("hole, joins", [(0.01, 1), (0.03, 0)])
+def test_connect_components_closes_a_loop_only_round_a_hole_deeper_than_asked(hole, joins):
+    # A thick ring round a pinhole of radius 0.02 (centre radius 0.12, half-width 0.1), broken as above.
+    from drskel import sdf
+
+    mesh, points, radii, selected = broken_ring(0.12, 10.0, 3, 3, 33)
+    closed, made = meshing.connect_components(mesh, points, radii, selected, sdf.Annulus(0.12, 0.1), 0.005, hole)
+    assert made == joins and meshing_betti(closed) == (1, joins)
+
+
+def test_prune_corner_spurs_removes_an_end_that_covers_one_corner():
+    # A bar along y = 0 (balls of radius 0.1 at x = 0, 0.1, 0.2) and a ball in its corner (0.28, 0.08).
+    vertices = np.array([[0.0, 0.0], [0.1, 0.0], [0.2, 0.0], [0.28, 0.08]])
+    edges = np.array([[0, 1], [1, 2], [2, 3]])
+    mesh = meshing.SkeletalMesh(vertices, np.array([0.1, 0.1, 0.1, 0.02]), edges, np.zeros((0, 3), np.int64))
+    # Samples on the bar's sides (normals +-y), its left end (-x) and the corner's two sides (+x, +y).
+    samples = np.array([[x, s * 0.1] for x in (0.0, 0.1, 0.2) for s in (1, -1)] + [[-0.1, 0.0], [0.3, 0.08], [0.28, 0.1]])
+    normals = np.array([[0.0, s] for _ in range(3) for s in (1.0, -1.0)] + [[-1.0, 0.0], [1.0, 0.0], [0.0, 1.0]])
+    pruned, removed = meshing.prune_corner_spurs(mesh, samples, normals, 0.01, 150.0)
+    assert removed == 1
+    np.testing.assert_array_equal(pruned.vertices, vertices[:3])
+    np.testing.assert_array_equal(pruned.edges, edges[:2])
+    # A wider criterion than the corner's 90 degrees keeps it; so does a corner ball alone with one neighbour.
+    assert meshing.prune_corner_spurs(mesh, samples, normals, 0.01, 80.0)[1] == 0
+    pair = meshing.SkeletalMesh(vertices[2:], mesh.radii[2:], np.array([[0, 1]]), np.zeros((0, 3), np.int64))
+    assert meshing.prune_corner_spurs(pair, samples, normals, 0.01, 150.0)[1] == 0
+    with pytest.raises(ValueError, match="angle"):
+        meshing.prune_corner_spurs(mesh, samples, normals, 0.01, 0.0)
+    with pytest.raises(ValueError, match="normals"):
+        meshing.prune_corner_spurs(mesh, samples, normals[:3], 0.01, 150.0)
+
+
 def meshing_betti(mesh):
     from drskel.metrics import betti_numbers
 

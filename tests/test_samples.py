@@ -17,6 +17,7 @@ from drskel.samples import (
     project,
     repulsion_constants,
     sample_surface,
+    unsupported,
 )
 
 TORUS = sdf.Torus(0.5, 0.15)
@@ -275,3 +276,21 @@ def test_narrow_gap_rejects_a_bad_radius():
     samples = sample_surface(DISK, 200, seed=0, repulsion=False)
     with pytest.raises(ValueError, match="closing"):
         narrow_gap(DISK, samples, 0.0)
+
+
+def test_unsupported_flags_whole_pieces_away_from_the_input():
+    # 30 input points on the left disc only: the right one is a ghost.
+    discs = sdf.Union((sdf.Sphere((-0.4, 0.0), 0.3), sdf.Sphere((0.5, 0.0), 0.2)))
+    samples = sample_surface(discs, 1500, seed=0)
+    angle = np.linspace(0.0, 2 * np.pi, 30, endpoint=False)
+    support = np.column_stack([-0.4 + 0.3 * np.cos(angle), 0.3 * np.sin(angle)])
+    ghost = unsupported(samples, support, 0.05)
+    assert (ghost == (samples.points[:, 0] > 0)).all()
+    kept = samples.subset(~ghost)
+    assert len(kept) == np.count_nonzero(~ghost) and kept.seed == samples.seed
+    with pytest.raises(ValueError, match="support"):
+        unsupported(samples, support[:, :1], 0.05)
+    with pytest.raises(ValueError, match="distance"):
+        unsupported(samples, support, 0.0)
+    with pytest.raises(ValueError, match="keep"):
+        samples.subset(ghost[:10])

@@ -94,9 +94,9 @@ def test_closing_fills_a_small_hole_and_keeps_a_large_one(closing):
 def test_closing_bridges_a_narrow_slot():
     # A bar cut across by a slot 0.06 wide, as a broken stroke.
     halves = sdf.Union((sdf.Box((-0.33, 0.0), (0.3, 0.1)), sdf.Box((0.33, 0.0), (0.3, 0.1))))
-    open_ = extract_skeleton(halves, SkeletonConfig(**{**EXACT, "samples": 3000}))
+    open_ = extract_skeleton(halves, SkeletonConfig(**{**EXACT, "samples": 3000, "connect": True}))
     closed = extract_skeleton(halves, SkeletonConfig(**{**EXACT, "samples": 3000, "closing": 0.045}))
-    assert open_.betti == (2, 0)
+    assert open_.betti == (2, 0)  # the candidates' segments across the slot leave the shape: not joined
     assert closed.betti == (1, 0)
     # Only the slot's walls are left out of the meshing, not the bar's sides next to it.
     bridged = closed.samples.points[closed.bridged]
@@ -136,6 +136,46 @@ def test_outputs_in_input_coordinates(torus_skeleton, tmp_path):
         assert (tmp_path / name).stat().st_size > 0
 
 
+@pytest.mark.parametrize("prune_angle", [0.0, 150.0])
+def test_pruning_ends_a_bar_where_its_axis_forks_to_the_corners(prune_angle):
+    # A 1.2 x 0.3 bar: its medial axis is the segment |x| <= 0.45 and four branches to the corners,
+    # which the theta-medial axis (theta > 90 degrees) removes.
+    bar = extract_skeleton(sdf.Box((0.0, 0.0), (0.6, 0.15)), SkeletonConfig(**{**EXACT, "samples": 3000,
+                                                                              "prune_angle": prune_angle}))
+    mesh = bar.mesh
+    ends = mesh.vertices[metrics.graph_structure(len(mesh.vertices), mesh.edges, mesh.triangles).endpoints]
+    assert bar.betti == (1, 0)
+    if prune_angle:
+        assert bar.pruned > 0 and len(ends) == 2
+        np.testing.assert_allclose(np.sort(ends[:, 0]), [-0.45, 0.45], atol=0.01)
+        np.testing.assert_allclose(ends[:, 1], 0.0, atol=0.01)
+    else:
+        assert bar.pruned == 0 and len(ends) == 4
+        assert np.all(np.abs(ends[:, 1]) > 0.1)  # in the corners
+
+
+def test_pruning_keeps_round_ends():
+    config = SkeletonConfig(**{**EXACT, "samples": 3000, "prune_angle": 150.0})
+    capsule = extract_skeleton(sdf.Capsule((-0.5, 0.0), (0.5, 0.0), 0.15), config)
+    assert capsule.pruned == 0
+    np.testing.assert_allclose(np.sort(capsule.mesh.vertices[:, 0])[[0, -1]], [-0.5, 0.5], atol=0.02)
+
+
+def test_support_skips_a_ghost_blob():
+    # The field has two discs; the input points lie on one only: the other is a ghost of the fit.
+    discs = sdf.Union((sdf.Sphere((-0.4, 0.0), 0.3), sdf.Sphere((0.5, 0.0), 0.2)))
+    angle = np.linspace(0, 2 * np.pi, 400, endpoint=False)
+    support = np.column_stack([-0.4 + 0.3 * np.cos(angle), 0.3 * np.sin(angle)])
+    config = SkeletonConfig(**{**EXACT, "samples": 2000, "support_distance": 0.05})
+    both = extract_skeleton(discs, SkeletonConfig(**{**EXACT, "samples": 2000}), support=support)
+    one = extract_skeleton(discs, config, support=support)
+    assert both.betti == (2, 0) and both.unsupported == 0
+    assert one.betti == (1, 0) and one.unsupported > 0
+    assert np.all(one.samples.points[:, 0] < 0) and np.all(one.mesh.vertices[:, 0] < 0)
+    # No input points given: nothing to check against, every piece is kept.
+    assert extract_skeleton(discs, config).betti == (2, 0)
+
+
 def test_bad_parameters_are_reported():
     with pytest.raises(ValueError, match="delta"):
         SkeletonConfig(delta=0.0)
@@ -143,6 +183,10 @@ def test_bad_parameters_are_reported():
         SkeletonConfig(samples=5)
     with pytest.raises(ValueError, match="closing"):
         SkeletonConfig(closing=-0.01)
+    with pytest.raises(ValueError, match="prune_angle"):
+        SkeletonConfig(prune_angle=200.0)
+    with pytest.raises(ValueError, match="support_distance"):
+        SkeletonConfig(support_distance=-1.0)
 
 
 def test_field_without_surface_in_the_box():
