@@ -9,7 +9,7 @@ noise files) and 0.60 (the trunc files), measured from the data (the reference s
 for all). Columns, as in the paper: Ours (sine + TV + learning points + uniform resampling); No
 TV; ReLU no TV; SoftPlus; SoftPlus no TV; No uniform resampling; No learning loss. One
 configuration for every row: the ``fast`` preset with 1600 Adam steps (:data:`FIT`) and the default
-skeleton settings (delta 0.05).
+skeleton settings (delta 0.05) but for the merge radius, the reference's (:data:`MERGE_RADIUS`).
 
 The paper reports the Hausdorff distance of the skeletal *candidates* to the truth (input units);
 that is the column compared. Also printed and written: the selected skeleton's Hausdorff and
@@ -43,6 +43,11 @@ METHODS = (
 # 0.0137 / 0.0159, 1600 steps 0.0112 / 0.0111; a TV weight of 5 instead of 20, 0.0121 / 0.0222; the TV decay
 # at a quarter of the steps instead of half, 0.0128 / 0.0167.
 FIT = dict(steps=1600)
+#: The reference's reduce_radius, 0.01 in its box (the shape's largest half-side 1 / 1.01), in ours (extent 0.8),
+#: as delta is converted: 0.01 * 0.8 * 1.01. The default 0.01 thins the candidates along the core to 0.01-0.02
+#: apart, and half such a gap, the distance from the true circle to the candidates, was the HD of the low-noise
+#: rows (0.0111-0.0112 on noise0.0-0.005; the candidates themselves were within 0.0056-0.0086 of it).
+MERGE_RADIUS = 0.0081
 QUICK_FIT = dict(steps=40, batch_surface=512, batch_box=512, learning_points=200)
 
 
@@ -58,7 +63,7 @@ def section(records: list[dict], quick: bool) -> str:
     out = ["## Table 2: torus ablation (`scripts/reproduce_torus.py`)\n",
            "Candidate-set Hausdorff distance to the true core circle, input units (the paper's measure). "
            "One configuration for all rows: the `fast` preset with 1600 Adam steps (twice its default), skeleton "
-           "defaults (δ = 0.05). "
+           f"defaults (δ = 0.05) but the reference's merge radius in our frame ({MERGE_RADIUS}). "
            "Truth radius: 0.75 (noise0.0), 0.70 (noise), 0.60 (trunc)." + (" **Quick mode.**" if quick else "") + "\n"]
     out.append(tables.markdown_table(
         ["input", "paper: Ours"] + methods,
@@ -88,7 +93,8 @@ def main() -> int:
             return 2
         rows.append(tables.Row(name, load_point_cloud(path), core_circle(CORE_RADIUS[name])))
     fit_config = preset("fast", **(QUICK_FIT if args.quick else FIT))
-    skeleton_config = SkeletonConfig(samples=2000, repulsion_iterations=10) if args.quick else SkeletonConfig()
+    skeleton_config = SkeletonConfig(merge_radius=MERGE_RADIUS, **(dict(samples=2000, repulsion_iterations=10)
+                                                                   if args.quick else {}))
     methods = (METHODS[0], METHODS[5]) if args.quick else METHODS
     table = tables.Table("torus", tuple(rows), methods, fit_config, skeleton_config,
                          args.out or tables.DOCS / "benchmarks", spacing=0.002, render_method="Ours")
