@@ -209,6 +209,8 @@ def test_skeleton_command_on_a_saved_field(tmp_path):
     assert result.returncode == 0, result.stderr
     summary = json.loads((tmp_path / "out" / "skeleton.json").read_text())
     assert summary["counts"]["balls"] >= 1 and summary["selection"]["status"] == "Optimal"
+    # No input points beside a saved field: nothing is skipped as unsupported; 3D prunes nothing.
+    assert summary["counts"]["samples_unsupported"] == 0 and summary["counts"]["balls_pruned"] == 0
     # The pretrained sphere (radius 0.5 in the unit box, scale 2: radius 0.25 in input units) has its
     # skeleton at the centre.
     mesh = read_skeleton_ply(tmp_path / "out" / "skeleton.ply")
