@@ -32,7 +32,9 @@ distance to the sampled surface, above it by an amount that shrinks with the sam
 Both are returned; ``radius`` picks one.
 
 :func:`merge_candidates` then thins the candidates so that no two kept ones are within
-``merge_radius`` (the authors' ``reduce``, 0.01 in ``[-1, 1]^3``).
+``merge_radius`` (the authors' ``reduce``, 0.01 in ``[-1, 1]^3``), and :func:`medial_candidates`
+keeps those on the theta-medial axis: a fitted field's ``|grad(u)|`` also dips off the axis (the
+ripples of a noisy fit next to the surface), where the rays' minima are not medial points.
 
 :func:`voronoi_pole_candidates` gives the candidates of the Coverage Axis baseline instead: the
 inner Voronoi poles of the input points, without any field.
@@ -49,6 +51,7 @@ from scipy.spatial import Voronoi, cKDTree
 
 from . import backend
 from .samples import SurfaceSamples, field_dim, raise_if_nan
+from .selection import coverage_matrix, narrow_normal_spans
 from .sdf import from_dr_points, to_dr_points
 
 log = logging.getLogger(__name__)
@@ -370,6 +373,39 @@ def merge_candidates(candidates: Candidates, merge_radius: float) -> Candidates:
             kept[i] = True
             removed[neighbour[start[i] : start[i + 1]]] = True
     log.info("merge: %d of %d candidates kept (merge_radius=%g)", kept.sum(), count, merge_radius)
+    return candidates.subset(kept)
+
+
+def medial_candidates(candidates: Candidates, samples: SurfaceSamples, delta: float, angle: float) -> Candidates:
+    """The candidates on the theta-medial axis: those whose dilated ball touches the surface widely.
+
+    A candidate is kept when the samples its ball covers (within ``radius + delta``, as in the
+    selection) have normals spanning at least ``angle`` degrees
+    (:func:`drskel.selection.narrow_normal_spans`). On the medial axis of a tube or a slab
+    they span about 180 degrees. Where the field's ``|grad(u)|`` dips away from the axis, the
+    ray's minimum lies next to the surface (a noisy fit's ripples) or short of the axis (a
+    flat stretch of ``|grad(u)|`` in a thick junction): such a ball covers one side only.
+
+    Parameters
+    ----------
+    candidates : Candidates
+        K traced candidates, ``source`` indexing ``samples``.
+    samples : SurfaceSamples
+        The surface samples they were traced from.
+    delta : float
+        The coverage dilation (field frame).
+    angle : float
+        Degrees, in (0, 180]: the theta of the theta-medial axis.
+
+    Returns
+    -------
+    Candidates
+        The kept ones, in their order.
+    """
+    coverage = coverage_matrix(samples.points, candidates.points, candidates.radius, delta)
+    kept = ~narrow_normal_spans(coverage, samples.normals, angle)
+    log.info("medial: %d of %d candidates kept (their covered normals span >= %g degrees)", kept.sum(),
+             len(candidates), angle)
     return candidates.subset(kept)
 
 

@@ -110,6 +110,12 @@ class SkeletonConfig:
         "candidate radius: distance to the nearest surface sample ('nearest', the reference's) or |u| ('field')",
         choices=("nearest", "field"),
     )
+    medial_angle: float = option(
+        0.0,
+        "keep only the traced candidates whose ball, dilated by delta, covers samples with normals spanning at "
+        "least this many degrees (the theta of the theta-medial axis): drops the points a noisy or imperfect fit "
+        "puts next to the surface or short of the axis (0: off)",
+    )
     merge_radius: float = option(0.01, "candidates closer than this are merged [NS: reduce_radius 0.01]")
     # --- selection [NS]: delta 0.06 in the reference's box (scale 1 + 0.01), ~0.05 in ours (extent 0.8)
     delta: float = option(0.05, "coverage dilation delta in unit-box lengths")
@@ -146,6 +152,8 @@ class SkeletonConfig:
             raise ValueError(f"merge_radius: expected >= 0, got {self.merge_radius}")
         if not self.closing >= 0:
             raise ValueError(f"closing: expected a probe radius >= 0 (0 turns it off), got {self.closing}")
+        if not 0 <= self.medial_angle <= 180:
+            raise ValueError(f"medial_angle: expected degrees in [0, 180] (0 turns it off), got {self.medial_angle}")
         if not 0 <= self.prune_angle <= 180:
             raise ValueError(f"prune_angle: expected degrees in [0, 180] (0 turns it off), got {self.prune_angle}")
         if not self.support_distance >= 0:
@@ -161,8 +169,14 @@ class SkeletonConfig:
 
 #: Skeleton settings of each preset (same names as FIT_PRESETS).
 SKELETON_PRESETS: dict[str, dict] = {
-    "fast": {},
-    "paper": {},
+    # A fitted field's |grad u| also dips off the medial axis: in the ripples a noisy fit leaves next to the
+    # surface, and on the flat stretch of a thick junction. Keeping the candidates whose dilated balls' normals
+    # span >= 150 degrees (the theta of the 2D corner pruning) took the candidates' Hausdorff error of the
+    # torus with noise 0.03 from 0.259 to 0.074 and of skel7's clean and sub25 inputs from 0.389 / 0.375 to
+    # 0.330 / 0.308 (on the same fits; 0.4 %, 5 % and 1 % of the candidates dropped, no sample left uncovered),
+    # and left the low-noise tori as they were.
+    "fast": dict(medial_angle=150.0),
+    "paper": dict(medial_angle=150.0),
     # Strokes are thin relative to the box (half-width ~10 px of a 256 px glyph, ~0.07 in the unit box), so
     # the 3D delta of 0.05 (7 px) merges strokes ('g' got a spurious loop in 2 of 6 fits). 1.5 % of the diagonal
     # (4-4.6 px) gave the right Betti numbers on all 17 glyphs; 1 % gave 29 triangles instead of 11 on 12

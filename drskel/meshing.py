@@ -21,7 +21,7 @@ import logging
 import numpy as np
 from scipy.spatial import ConvexHull, QhullError, cKDTree
 
-from .selection import as_points, as_radii, check_delta
+from .selection import as_points, as_radii, check_delta, coverage_matrix, narrow_normal_spans
 
 log = logging.getLogger(__name__)
 
@@ -295,7 +295,7 @@ def connect_components(mesh: SkeletalMesh, points, radii, selected, sdf=None, de
         joins made.
     """
     from scipy.sparse import coo_matrix
-    from scipy.sparse.csgraph import connected_components, dijkstra
+    from scipy.sparse.csgraph import connected_components
 
     points = as_points(points, "points")
     radii = as_radii(radii, len(points))
@@ -478,8 +478,6 @@ def prune_corner_spurs(mesh: SkeletalMesh, samples, normals, delta: float, angle
     if normals.shape != samples.shape:
         raise ValueError(f"normals: expected one per sample, shape {samples.shape}, got {normals.shape}")
     delta = check_delta(delta)
-    if not (0 < angle <= 180):
-        raise ValueError(f"angle: expected degrees in (0, 180], got {angle!r}")
     n = len(mesh.vertices)
     neighbours = [set() for _ in range(n)]
     for a, b in mesh.edges:
@@ -487,18 +485,13 @@ def prune_corner_spurs(mesh: SkeletalMesh, samples, normals, delta: float, angle
         neighbours[b].add(int(a))
     in_triangle = np.zeros(n, dtype=bool)
     in_triangle[mesh.triangles.ravel()] = True
-    tree = cKDTree(samples)
-    least_cosine = np.cos(np.radians(angle))
-
-    def spans_less(vertex: int) -> bool:
-        covered = normals[tree.query_ball_point(mesh.vertices[vertex], mesh.radii[vertex] + delta)]
-        return len(covered) > 0 and float((covered @ covered.T).min()) > least_cosine
+    narrow = narrow_normal_spans(coverage_matrix(samples, mesh.vertices, mesh.radii, delta), normals, angle)
 
     def prunable(vertex: int) -> bool:
         if in_triangle[vertex] or len(neighbours[vertex]) != 1:
             return False
         (neighbour,) = neighbours[vertex]
-        return len(neighbours[neighbour]) >= 2 and spans_less(vertex)
+        return len(neighbours[neighbour]) >= 2 and narrow[vertex]
 
     kept = np.ones(n, dtype=bool)
     stack = [v for v in range(n) if prunable(v)]

@@ -245,6 +245,67 @@ def coverage_matrix(samples, centers, radii, delta: float) -> scipy.sparse.csr_m
     return by_candidate.tocsr()
 
 
+def narrow_normal_spans(coverage, normals, angle: float) -> np.ndarray:
+    """Which balls cover samples whose normals all lie within ``angle`` degrees of each other.
+
+    The test of the theta-medial axis (Foskey et al. 2003): a ball centred on the medial axis
+    touches the surface at points whose normals span a wide angle (about 180 degrees inside a
+    tube or a slab), a ball next to the surface, or at a fork of the axis into a shallow
+    corner, only a narrow one.
+
+    Parameters
+    ----------
+    coverage : scipy.sparse matrix, shape (M, K), bool
+        Which dilated ball covers which sample (:func:`coverage_matrix`).
+    normals : array_like, shape (M, dim)
+        Unit normals of the samples.
+    angle : float
+        Degrees, in (0, 180].
+
+    Returns
+    -------
+    numpy.ndarray, shape (K,), bool
+        True where the ball covers at least one sample and every two covered normals make an
+        angle below ``angle``; False for a ball covering none.
+
+    Notes
+    -----
+    Exact. Most balls are decided in O(m) for m covered samples: two sweeps (the normal
+    farthest from the first one, then the one farthest from it) usually find a wide pair;
+    only the balls that are narrow, or nearly, need all m^2 pairs (in blocks).
+    """
+    coverage = _as_coverage(coverage).tocsc()
+    normals = as_points(normals, "normals")
+    if normals.shape[0] != coverage.shape[0]:
+        raise ValueError(f"normals: expected one per sample of the coverage, {coverage.shape[0]}, "
+                         f"got {normals.shape[0]}")
+    if not 0 < angle <= 180:
+        raise ValueError(f"angle: expected degrees in (0, 180], got {angle!r}")
+    least_cosine = math.cos(math.radians(angle))
+    starts, rows = coverage.indptr, coverage.indices
+    counts = np.diff(starts)
+    nonempty = np.flatnonzero(counts)
+    column = np.repeat(np.arange(coverage.shape[1]), counts)
+    undecided = np.zeros(coverage.shape[1], dtype=bool)
+    undecided[nonempty] = True
+    reference = np.zeros(coverage.shape[1], dtype=np.int64)
+    reference[nonempty] = rows[starts[nonempty]]
+    for _sweep in range(2):  # from the first covered normal, then from the one farthest from it
+        cosines = np.einsum("ij,ij->i", normals[rows], normals[reference[column]])
+        least = np.minimum.reduceat(cosines, starts[nonempty])
+        undecided[nonempty] &= least >= least_cosine
+        # Each ball's first entry that reaches its least cosine (entries are grouped by ball).
+        at_least = np.flatnonzero(cosines <= np.repeat(least, counts[nonempty]))
+        first = np.diff(column[at_least], prepend=-1) != 0
+        reference[nonempty] = rows[at_least[first]]
+    narrow = np.zeros(coverage.shape[1], dtype=bool)
+    for ball in np.flatnonzero(undecided):
+        covered = normals[rows[starts[ball]:starts[ball + 1]]]
+        narrow[ball] = all((block @ covered.T).min() >= least_cosine
+                           for block in np.array_split(covered, max(1, len(covered) // 1024)))
+    return narrow
+
+
 def _as_coverage(coverage) -> scipy.sparse.csr_matrix:
     if not scipy.sparse.issparse(coverage) or coverage.ndim != 2:
         raise ValueError(f"coverage: expected a 2-D scipy.sparse matrix (samples x candidates), "

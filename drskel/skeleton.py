@@ -20,7 +20,7 @@ from pathlib import Path
 import numpy as np
 
 from .backend import BackendError
-from .candidates import Candidates, merge_candidates, trace_candidates, voronoi_pole_candidates
+from .candidates import Candidates, medial_candidates, merge_candidates, trace_candidates, voronoi_pole_candidates
 from .config import (
     SKELETON_PRESETS, SkeletonConfig, add_arguments, add_runtime_arguments, default_preset, overrides_from,
     skeleton_preset, start, write_config,
@@ -120,6 +120,9 @@ def extract_skeleton(sdf, config: SkeletonConfig | None = None, support=None) ->
         samples = samples.subset(~ghost)
     traced = _timed(timings, "tracing", trace_candidates, sdf, samples, criterion=config.criterion, radius=config.radius)
     candidates = _timed(timings, "merging", merge_candidates, traced, config.merge_radius)
+    if config.medial_angle > 0:  # after the merging, which leaves fewer balls to test and the same outcome
+        candidates = _timed(timings, "medial", medial_candidates, candidates, samples, coverage_delta(config, samples),
+                            config.medial_angle)
     if len(candidates) == 0:
         raise ValueError(
             "no skeletal candidate was found inside the shape: the field has no interior along the sample normals; "
@@ -129,6 +132,12 @@ def extract_skeleton(sdf, config: SkeletonConfig | None = None, support=None) ->
                else None)
     skeleton = skeleton_from_candidates(samples, candidates, config, timings, bridged, sdf)
     return dataclasses.replace(skeleton, unsupported=int(np.count_nonzero(ghost)))
+
+
+def coverage_delta(config: SkeletonConfig, samples: SurfaceSamples) -> float:
+    """The coverage dilation of ``config`` for ``samples``: ``delta``, or ``delta_fraction`` of their diagonal."""
+    diagonal = float(np.linalg.norm(samples.points.max(axis=0) - samples.points.min(axis=0)))
+    return resolve_delta(None if config.delta_fraction is not None else config.delta, config.delta_fraction, diagonal)
 
 
 def skeleton_from_candidates(
@@ -150,10 +159,7 @@ def skeleton_from_candidates(
     if bridged.shape != (len(samples),):
         raise ValueError(f"bridged: expected one flag per sample, shape ({len(samples)},), got {bridged.shape}")
 
-    diagonal = float(np.linalg.norm(samples.points.max(axis=0) - samples.points.min(axis=0)))
-    delta = resolve_delta(
-        None if config.delta_fraction is not None else config.delta, config.delta_fraction, diagonal
-    )
+    delta = coverage_delta(config, samples)
     selection = _timed(
         timings,
         "selection",

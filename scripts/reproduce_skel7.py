@@ -24,8 +24,8 @@ units; D = the bounding-box diagonal of the clean points.
 * ``var0.05`` .. ``var2``: the clean points moved by isotropic Gaussian noise of standard deviation
   0.05 / 0.1 / 0.5 / 1 / 2 % of D (seed 1000), normals unchanged.
 
-**Methods.** One configuration for all rows: the ``fast`` preset (800 Adam steps) and the skeleton
-defaults except δ (see ``DELTA``). *Ours*: sine + TV + learning points. *SIREN*: sine, no TV, no
+**Methods.** One configuration for all rows: the ``fast`` preset (800 Adam steps) and its skeleton
+settings (theta-medial candidates at 150 degrees) except δ (see ``DELTA``). *Ours*: sine + TV + learning points. *SIREN*: sine, no TV, no
 learning points. *IGR-like*: SoftPlus (β = 100, geometric initialisation), no TV, no learning
 points. *Coverage Axis*: candidates = the inner Voronoi poles of the input, the same selection (δ)
 and meshing (:func:`drskel.skeleton.coverage_axis`). *skimage*: scikit-image's ``skeletonize`` of a
@@ -159,8 +159,8 @@ def section(records: list[dict], quick: bool) -> str:
     methods = [m.name for m in METHODS if not quick or any(record["method"] == m.name for record in records)]
     out = ["## Table 1: synthetic sphere-mesh benchmark skel7 (`scripts/reproduce_skel7.py`)\n",
            f"Candidate-set Hausdorff distance to the true skeleton, the OBJ's units (the paper's measure; bounding-box "
-           f"diagonal ≈ {records[0]['diagonal']:.1f}). One configuration for all rows: the `fast` preset, skeleton "
-           f"defaults with δ = {DELTA}. The inputs' protocol is in the script's docstring. skimage thins the voxelised "
+           f"diagonal ≈ {records[0]['diagonal']:.1f}). One configuration for all rows: the `fast` preset and its "
+           f"skeleton settings (θ-medial candidates at 150°) with δ = {DELTA}. The inputs' protocol is in the script's docstring. skimage thins the voxelised "
            "*true* shape (its skeleton column is the voxel skeleton), once." + (" **Quick mode.**" if quick else "")
            + "\n"]
     out.append(tables.markdown_table(
@@ -193,7 +193,7 @@ def main() -> int:
 
     import drskel  # noqa: F401  (chooses the libLLVM before Dr.Jit loads)
     from drskel import backend
-    from drskel.config import SkeletonConfig, preset
+    from drskel.config import preset, skeleton_preset
 
     backend.init("llvm", args.threads)
     names = ("clean", "var0.5") if args.quick else tuple(args.rows or ROWS)
@@ -218,9 +218,10 @@ def main() -> int:
     if args.quick:
         methods = tuple(m for m in methods if m.name in ("Ours", "Coverage Axis", "skimage (true shape)"))
     fit_config = preset("fast", **(QUICK_FIT if args.quick else {}))
-    skeleton_config = SkeletonConfig(delta=DELTA, **(dict(samples=2000, repulsion_iterations=10) if args.quick else {}))
+    skeleton_config = skeleton_preset("fast", delta=DELTA,
+                                      **(dict(samples=2000, repulsion_iterations=10) if args.quick else {}))
     table = tables.Table("skel7", rows, methods, fit_config, skeleton_config, args.out or tables.DOCS / "benchmarks",
-                         spacing=TRUTH_SPACING)
+                         spacing=TRUTH_SPACING, fields=args.fields)
     records = tables.records_of(table, args)
     tables.publish(table, section(records, args.quick))
     return 0

@@ -8,8 +8,9 @@ trunc2, trunc3}.xyz``. Ground truth: the core circle in z = 0, radius 0.75 (nois
 noise files) and 0.60 (the trunc files), measured from the data (the reference script used 0.70
 for all). Columns, as in the paper: Ours (sine + TV + learning points + uniform resampling); No
 TV; ReLU no TV; SoftPlus; SoftPlus no TV; No uniform resampling; No learning loss. One
-configuration for every row: the ``fast`` preset with 1600 Adam steps (:data:`FIT`) and the default
-skeleton settings (delta 0.05) but for the merge radius, the reference's (:data:`MERGE_RADIUS`).
+configuration for every row: the ``fast`` preset with 1600 Adam steps (:data:`FIT`) and its skeleton
+settings (delta 0.05, theta-medial candidates at 150 degrees) but for the merge radius, the
+reference's (:data:`MERGE_RADIUS`).
 
 The paper reports the Hausdorff distance of the skeletal *candidates* to the truth (input units);
 that is the column compared. Also printed and written: the selected skeleton's Hausdorff and
@@ -62,8 +63,9 @@ def section(records: list[dict], quick: bool) -> str:
     methods = [m.name for m in METHODS if not quick or any(record["method"] == m.name for record in records)]
     out = ["## Table 2: torus ablation (`scripts/reproduce_torus.py`)\n",
            "Candidate-set Hausdorff distance to the true core circle, input units (the paper's measure). "
-           "One configuration for all rows: the `fast` preset with 1600 Adam steps (twice its default), skeleton "
-           f"defaults (δ = 0.05) but the reference's merge radius in our frame ({MERGE_RADIUS}). "
+           "One configuration for all rows: the `fast` preset with 1600 Adam steps (twice its default), its skeleton "
+           f"settings (δ = 0.05, θ-medial candidates at 150°) but the reference's merge radius in our frame "
+           f"({MERGE_RADIUS}). "
            "Truth radius: 0.75 (noise0.0), 0.70 (noise), 0.60 (trunc)." + (" **Quick mode.**" if quick else "") + "\n"]
     out.append(tables.markdown_table(
         ["input", "paper: Ours"] + methods,
@@ -81,7 +83,7 @@ def main() -> int:
         parser.error("--quick needs --out (it must not overwrite docs/benchmarks)")
 
     import drskel  # noqa: F401  (chooses the libLLVM before Dr.Jit loads)
-    from drskel.config import SkeletonConfig, preset
+    from drskel.config import preset, skeleton_preset
     from drskel.input import load_point_cloud
 
     names = ["noise0.01"] if args.quick else (args.rows or list(CORE_RADIUS))
@@ -93,11 +95,12 @@ def main() -> int:
             return 2
         rows.append(tables.Row(name, load_point_cloud(path), core_circle(CORE_RADIUS[name])))
     fit_config = preset("fast", **(QUICK_FIT if args.quick else FIT))
-    skeleton_config = SkeletonConfig(merge_radius=MERGE_RADIUS, **(dict(samples=2000, repulsion_iterations=10)
-                                                                   if args.quick else {}))
+    skeleton_config = skeleton_preset("fast", merge_radius=MERGE_RADIUS,
+                                      **(dict(samples=2000, repulsion_iterations=10) if args.quick else {}))
     methods = (METHODS[0], METHODS[5]) if args.quick else METHODS
     table = tables.Table("torus", tuple(rows), methods, fit_config, skeleton_config,
-                         args.out or tables.DOCS / "benchmarks", spacing=0.002, render_method="Ours")
+                         args.out or tables.DOCS / "benchmarks", spacing=0.002, render_method="Ours",
+                         fields=args.fields)
     records = tables.records_of(table, args)
     tables.publish(table, section(records, args.quick))
     images = [(row.name, table.out / "torus_renders" / f"{row.name}.png") for row in rows]

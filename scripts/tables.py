@@ -15,6 +15,7 @@ from __future__ import annotations
 import argparse
 import csv
 import dataclasses
+import hashlib
 import json
 import logging
 import math
@@ -37,7 +38,7 @@ COLUMNS = (
     "table", "row", "method", "candidates", "balls", "edges", "triangles", "b0", "b1",
     "cand_hd", "cand_hd_rel", "cand_chamfer", "cand_chamfer_rel",
     "skel_hd", "skel_hd_rel", "skel_chamfer", "skel_chamfer_rel",
-    "diagonal", "fit_s", "skeleton_s", "wall_s", "threads", "error",
+    "diagonal", "fit_s", "fit_cached", "skeleton_s", "wall_s", "threads", "error",
 )
 
 
@@ -100,6 +101,7 @@ class Table:
     out: Path
     spacing: float  # dense sampling step of a skeleton for its distances, input units
     render_method: str | None = None  # skeletons of this method are rendered, one image per row
+    fields: Path | None = None  # the fit cache: each fit's field is kept here and reused (see cached_fit)
 
 
 def _worker_init(threads: int) -> None:
@@ -158,7 +160,6 @@ def _run_group(table: Table, row: Row, methods: tuple, render_dir: Path | None) 
     from drskel import backend, metrics
     from drskel.input import normalize
     from drskel.skeleton import coverage_axis, extract_skeleton
-    from drskel.train import fit_field
 
     threads = backend.current().threads
     diagonal = metrics.bbox_diagonal(row.cloud.points)
@@ -173,9 +174,11 @@ def _run_group(table: Table, row: Row, methods: tuple, render_dir: Path | None) 
         return [record]
     unit_cloud, normalization = normalize(row.cloud, table.fit_config.extent)
     fit_seconds, field = 0.0, None
+    fit_cached = None
     if kind == "neural":
-        fit = fit_field(unit_cloud, dataclasses.replace(table.fit_config, **methods[0].fit), normalization)
-        fit_seconds, field = fit.seconds, fit.field
+        fit_config = dataclasses.replace(table.fit_config, **methods[0].fit)
+        field, fit_seconds, fit_cached = cached_fit(table.fields, table.name, row, unit_cloud, fit_config,
+                                                    normalization)
     records = []
     for method in methods:
         config = dataclasses.replace(table.skeleton_config, **method.skeleton)
@@ -193,10 +196,40 @@ def _run_group(table: Table, row: Row, methods: tuple, render_dir: Path | None) 
         seconds = time.perf_counter() - tic
         records.append({**base, "method": method.name, **measure(skeleton, normalization, row.truth, diagonal,
                                                                    table.spacing),
-                        "fit_s": fit_seconds, "skeleton_s": seconds, "wall_s": fit_seconds + seconds})
+                        "fit_s": fit_seconds, "fit_cached": fit_cached, "skeleton_s": seconds,
+                        "wall_s": fit_seconds + seconds})
         if render_dir is not None and method.name == table.render_method and field is not None:
             _render(render_dir / f"{row.name}.png", field, skeleton, unit_cloud)
     return records
+
+
+def cached_fit(fields: Path | None, table: str, row: Row, unit_cloud, fit_config, normalization):
+    """The fitted field of ``unit_cloud``: ``(field, fit seconds, whether it came from the cache)``.
+
+    With a cache folder ``fields``, a fit is stored there as ``<table>_<row>_<key>.npz`` (its fit
+    seconds in the file's metadata), the key hashing the resolved fit configuration and the input
+    points and normals; a later run asking for the same fit loads it, so that a change of the
+    skeleton stage reruns that stage alone. A fit is deterministic for a seed on one backend, so
+    the loaded field is the one a new fit would give there. Without ``fields``, it fits.
+    """
+    from drskel.field import load_field
+    from drskel.train import fit_field
+
+    path = None
+    if fields is not None:
+        digest = hashlib.sha1(json.dumps(dataclasses.asdict(fit_config), sort_keys=True, default=str).encode())
+        for array in (unit_cloud.points, unit_cloud.normals):
+            digest.update(np.ascontiguousarray(array, np.float64).tobytes())
+        path = Path(fields) / f"{table}_{row.name}_{digest.hexdigest()[:16]}.npz"
+        if path.exists():
+            with np.load(path, allow_pickle=False) as data:
+                seconds = float(json.loads(str(data["meta"]))["fit_seconds"])
+            return load_field(path), seconds, True
+    fit = fit_field(unit_cloud, fit_config, normalization)
+    if path is not None:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fit.field.save(path, extra={"fit_seconds": fit.seconds})
+    return fit.field, fit.seconds, False
 
 
 def _render(path: Path, field, skeleton, unit_cloud) -> None:
@@ -349,6 +382,10 @@ def argument_parser(doc: str, quick_help: str, rows: tuple | None = None) -> arg
     parser.add_argument("--jobs", type=int, default=2, help="worker processes")
     parser.add_argument("--threads", type=int, default=1, help="Dr.Jit threads per worker")
     parser.add_argument("--rows", nargs="*", default=None, choices=rows, help="only these rows")
+    parser.add_argument("--fields", type=Path, default=None,
+                        help="fit cache folder: keep each fit's field there and reuse it when the same fit of the "
+                             "same input comes again, so a change of the skeleton stage reruns that stage alone "
+                             "(fit_s is then the stored fit's, fit_cached says so)")
     return parser
 
 

@@ -9,7 +9,9 @@ import pytest
 from scipy.spatial import cKDTree
 
 from drskel import sdf
-from drskel.candidates import Candidates, merge_candidates, trace_candidates, voronoi_pole_candidates, winding_number
+from drskel.candidates import (
+    Candidates, medial_candidates, merge_candidates, trace_candidates, voronoi_pole_candidates, winding_number,
+)
 from drskel.samples import sample_surface
 
 DIAGONAL = 2 * np.sqrt(3)
@@ -243,6 +245,21 @@ def make_candidates(points, grad_norm=None):
         radius_kind="nearest",
         criterion="depth",
     )
+
+
+def test_medial_candidates_keep_the_axis_and_drop_balls_next_to_the_surface():
+    field = sdf.Torus(0.5, 0.15)
+    samples, axis = candidates_of(field, criterion="depth")
+    # What the ripples of a noisy fit give: a point just under the surface, a ball of its depth.
+    depth = np.full(50, 0.01)
+    ripples = Candidates(points=samples.points[:50] - depth[:, None] * samples.normals[:50], source=np.arange(50),
+                         grad_norm=np.zeros(50), radius_field=depth, radius_nearest=depth, radius=depth,
+                         radius_kind="nearest", criterion="depth")
+    both = Candidates(**{name: np.concatenate([getattr(axis, name), getattr(ripples, name)])
+                         for name in ("points", "source", "grad_norm", "radius_field", "radius_nearest", "radius")},
+                      radius_kind="nearest", criterion="depth")
+    kept = medial_candidates(both, samples, delta=0.05, angle=150.0)
+    np.testing.assert_array_equal(kept.points, axis.points)
 
 
 def test_merge_three_blobs_into_three_representatives():

@@ -10,9 +10,9 @@ import pytest
 SCRIPTS = Path(__file__).resolve().parents[1] / "scripts"
 
 
-def run_quick(script: str, out: Path) -> list[dict]:
-    done = subprocess.run([sys.executable, str(SCRIPTS / script), "--quick", "--out", str(out), "--jobs", "1"],
-                          capture_output=True, text=True, timeout=600)
+def run_quick(script: str, out: Path, *options: str) -> list[dict]:
+    done = subprocess.run([sys.executable, str(SCRIPTS / script), "--quick", "--out", str(out), "--jobs", "1",
+                           *options], capture_output=True, text=True, timeout=600)
     assert done.returncode == 0, done.stderr[-3000:]
     with open(out / f"{script.split('_')[1].removesuffix('.py')}.csv", newline="") as f:
         return list(csv.DictReader(f))
@@ -20,12 +20,18 @@ def run_quick(script: str, out: Path) -> list[dict]:
 
 @pytest.mark.slow
 def test_torus_table_quick(data_dir, tmp_path):
-    records = run_quick("reproduce_torus.py", tmp_path)
+    records = run_quick("reproduce_torus.py", tmp_path, "--fields", str(tmp_path / "fields"))
     assert [(r["row"], r["method"]) for r in records] == [("noise0.01", "Ours"), ("noise0.01", "No uniform resampling")]
     assert all(float(r["cand_hd"]) > 0 and r["b0"] for r in records)
     assert "| noise0.01 | 0.0210 |" in (tmp_path / "torus.md").read_text()  # the paper's number beside ours
     assert (tmp_path / "torus_renders" / "noise0.01.png").stat().st_size > 0
     assert (tmp_path / "torus_rows.png").stat().st_size > 0
+    # Again with the fit cache: the one shared fit is loaded, and the skeletons come out the same.
+    assert len(list((tmp_path / "fields").glob("torus_noise0.01_*.npz"))) == 1
+    again = run_quick("reproduce_torus.py", tmp_path, "--fields", str(tmp_path / "fields"))
+    assert [r["fit_cached"] for r in records] == ["False"] * 2 and [r["fit_cached"] for r in again] == ["True"] * 2
+    assert [r["cand_hd"] for r in again] == [r["cand_hd"] for r in records]
+    assert [r["fit_s"] for r in again] == [r["fit_s"] for r in records]
 
 
 @pytest.mark.slow

@@ -54,6 +54,30 @@ def test_coverage_matrix_matches_brute_force(dim):
 
 
 @pytest.mark.parametrize("dim", [2, 3])
+def test_narrow_normal_spans_match_all_pairs(dim):
+    rng = np.random.default_rng(5)
+    samples = rng.uniform(-1, 1, (400, dim))
+    # Normals leaning one way, so that both narrow and wide balls occur.
+    normals = rng.normal(size=(400, dim)) + 2.0 * np.eye(dim)[0]
+    normals /= np.linalg.norm(normals, axis=1, keepdims=True)
+    centers = rng.uniform(-1, 1, (60, dim))
+    radii = rng.uniform(0.0, 0.5, 60)
+    coverage = selection.coverage_matrix(samples, centers, radii, 0.05)
+    dense = coverage.toarray()
+    for angle in (30.0, 90.0, 150.0):
+        expected = np.array([column.any() and (normals[column] @ normals[column].T).min() >= np.cos(np.radians(angle))
+                             for column in dense.T])
+        assert 0 < expected.sum() < len(expected) or angle == 30.0
+        np.testing.assert_array_equal(selection.narrow_normal_spans(coverage, normals, angle), expected)
+    # A ball covering no sample is not narrow.
+    assert not selection.narrow_normal_spans(scipy.sparse.csr_matrix((400, 1), dtype=bool), normals, 90.0)[0]
+    with pytest.raises(ValueError, match="angle"):
+        selection.narrow_normal_spans(coverage, normals, 0.0)
+    with pytest.raises(ValueError, match="normals"):
+        selection.narrow_normal_spans(coverage, normals[:10], 90.0)
+
+
+@pytest.mark.parametrize("dim", [2, 3])
 def test_known_optimum_on_a_line(dim):
     samples, centers, radii, delta = line_instance(dim)
     result = selection.select_cover(samples, centers, radii, delta)

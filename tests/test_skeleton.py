@@ -185,6 +185,8 @@ def test_bad_parameters_are_reported():
         SkeletonConfig(closing=-0.01)
     with pytest.raises(ValueError, match="prune_angle"):
         SkeletonConfig(prune_angle=200.0)
+    with pytest.raises(ValueError, match="medial_angle"):
+        SkeletonConfig(medial_angle=-1.0)
     with pytest.raises(ValueError, match="support_distance"):
         SkeletonConfig(support_distance=-1.0)
 
