@@ -25,7 +25,7 @@ from pathlib import Path
 import drskel  # noqa: F401  (chooses the libLLVM first)
 import numpy as np
 from drskel import backend, metrics
-from drskel.config import SkeletonConfig, preset
+from drskel.config import preset, skeleton_preset
 from drskel.pipeline import pipeline
 
 DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data"
@@ -78,7 +78,7 @@ def main() -> int:
     be = backend.init("auto", args.threads)
     print(f"{Path(args.input).name}: preset {args.preset}, backend {be.name}, {be.threads} threads, "
           f"{os.cpu_count()} cores")
-    skeleton_config = SkeletonConfig(**({"radius": args.radius} if args.radius else {}))
+    skeleton_config = skeleton_preset(args.preset, **({"radius": args.radius} if args.radius else {}))
     for run in range(args.repeat):
         tic = time.perf_counter()
         with tempfile.TemporaryDirectory() as out:  # written, so that slices and renders are timed too

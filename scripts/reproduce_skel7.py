@@ -24,8 +24,9 @@ units; D = the bounding-box diagonal of the clean points.
 * ``var0.05`` .. ``var2``: the clean points moved by isotropic Gaussian noise of standard deviation
   0.05 / 0.1 / 0.5 / 1 / 2 % of D (seed 1000), normals unchanged.
 
-**Methods.** One configuration for all rows: the ``fast`` preset (800 Adam steps) and its skeleton
-settings (theta-medial candidates at 150 degrees) except δ (see ``DELTA``). *Ours*: sine + TV + learning points. *SIREN*: sine, no TV, no
+**Methods.** One configuration for all rows: the ``fast`` preset with 1600 Adam steps (:data:`FIT`, as
+for the torus table) and its skeleton settings (theta-medial candidates at 150 degrees) except δ (see
+``DELTA``). *Ours*: sine + TV + learning points. *SIREN*: sine, no TV, no
 learning points. *IGR-like*: SoftPlus (β = 100, geometric initialisation), no TV, no learning
 points. *Coverage Axis*: candidates = the inner Voronoi poles of the input, the same selection (δ)
 and meshing (:func:`drskel.skeleton.coverage_axis`). *skimage*: scikit-image's ``skeletonize`` of a
@@ -65,6 +66,9 @@ METHODS = (
     tables.Method("Coverage Axis", fit=None, kind="coverage_axis"),
     tables.Method("skimage (true shape)", fit=None, kind="reference"),
 )
+# Twice the fast preset's 800 steps, as for the torus table: at 800 the fit of crop4 lost a piece of the thin
+# tube at vertex 20 (radius 0.15), far from its hole, and the candidate HD was 0.93 (1600: 0.27).
+FIT = dict(steps=1600)
 QUICK_FIT = dict(steps=40, batch_surface=512, batch_box=512, learning_points=200)
 
 
@@ -159,8 +163,8 @@ def section(records: list[dict], quick: bool) -> str:
     methods = [m.name for m in METHODS if not quick or any(record["method"] == m.name for record in records)]
     out = ["## Table 1: synthetic sphere-mesh benchmark skel7 (`scripts/reproduce_skel7.py`)\n",
            f"Candidate-set Hausdorff distance to the true skeleton, the OBJ's units (the paper's measure; bounding-box "
-           f"diagonal ≈ {records[0]['diagonal']:.1f}). One configuration for all rows: the `fast` preset and its "
-           f"skeleton settings (θ-medial candidates at 150°) with δ = {DELTA}. The inputs' protocol is in the script's docstring. skimage thins the voxelised "
+           f"diagonal ≈ {records[0]['diagonal']:.1f}). One configuration for all rows: the `fast` preset with 1600 Adam "
+           f"steps (twice its default) and its skeleton settings (θ-medial candidates at 150°) with δ = {DELTA}. The inputs' protocol is in the script's docstring. skimage thins the voxelised "
            "*true* shape (its skeleton column is the voxel skeleton), once." + (" **Quick mode.**" if quick else "")
            + "\n"]
     out.append(tables.markdown_table(
@@ -217,7 +221,7 @@ def main() -> int:
     methods = tuple(m for m in METHODS if m.kind != "reference" or reference is not None)
     if args.quick:
         methods = tuple(m for m in methods if m.name in ("Ours", "Coverage Axis", "skimage (true shape)"))
-    fit_config = preset("fast", **(QUICK_FIT if args.quick else {}))
+    fit_config = preset("fast", **(QUICK_FIT if args.quick else FIT))
     skeleton_config = skeleton_preset("fast", delta=DELTA,
                                       **(dict(samples=2000, repulsion_iterations=10) if args.quick else {}))
     table = tables.Table("skel7", rows, methods, fit_config, skeleton_config, args.out or tables.DOCS / "benchmarks",
