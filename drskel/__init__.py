@@ -12,7 +12,7 @@ Public API (loaded on first use, so that ``import drskel`` starts nothing)::
 
 import importlib
 
-from . import backend as _backend
+from drskel.runtime import backend as _backend
 
 # Dr.Jit reads DRJIT_LIBLLVM_PATH once, at its own import: choose the library first.
 _backend.prepare_llvm()
@@ -20,20 +20,21 @@ _backend.prepare_llvm()
 __version__ = "0.1.0"
 
 _PUBLIC = {
-    "load_point_cloud": "input",
-    "normalize": "input",
-    "fit_field": "train",
-    "load_field": "field",
-    "extract_skeleton": "skeleton",
-    "write_skeleton": "skeleton",
+    "load_point_cloud": "io.clouds",
+    "normalize": "io.clouds",
+    "fit_field": "fit.train",
+    "load_field": "fields.neural",
+    "extract_skeleton": "skeleton.extract",
+    "write_skeleton": "skeleton.extract",
     "pipeline": "pipeline",
     "load_input": "pipeline",
-    "load_image": "outline",
-    "image_outline": "outline",
-    "font_outline": "outline",
-    "outline_cloud": "outline",
-    "rasterize": "outline",
-    "Outline": "outline",
+    "load_image": "io.outlines",
+    "image_outline": "io.outlines",
+    "font_outline": "io.outlines",
+    "outline_cloud": "io.outlines",
+    "rasterize": "io.outlines",
+    "Outline": "io.outlines",
+    "InputError": "errors",
 }
 
 __all__ = sorted(_PUBLIC)

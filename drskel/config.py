@@ -17,6 +17,8 @@ import types
 import typing
 from pathlib import Path
 
+from drskel.errors import InputError
+
 
 def option(default, help: str, **kwargs):
     """A config field with its help text (shown by ``--help`` and kept in the dataclass metadata)."""
@@ -67,13 +69,13 @@ class FitConfig:
     def __post_init__(self):
         for name in ("width", "depth", "steps", "batch_surface", "batch_box", "mesh_samples"):
             if getattr(self, name) < 1:
-                raise ValueError(f"{name}: expected a positive integer, got {getattr(self, name)!r}")
+                raise InputError(f"{name}: expected a positive integer, got {getattr(self, name)!r}")
         if self.learning_points < 0:
-            raise ValueError(f"learning_points: expected >= 0, got {self.learning_points}")
+            raise InputError(f"learning_points: expected >= 0, got {self.learning_points}")
         if not 0.0 < self.extent < 1.0:
-            raise ValueError(f"extent: expected a value in (0, 1), got {self.extent}")
+            raise InputError(f"extent: expected a value in (0, 1), got {self.extent}")
         if self.lr <= 0 or self.lr_final <= 0:
-            raise ValueError(f"lr, lr_final: expected positive values, got {self.lr}, {self.lr_final}")
+            raise InputError(f"lr, lr_final: expected positive values, got {self.lr}, {self.lr_final}")
 
 
 FIT_PRESETS: dict[str, dict] = {
@@ -147,20 +149,20 @@ class SkeletonConfig:
 
     def __post_init__(self):
         if self.samples < 10:
-            raise ValueError(f"samples: expected at least 10 surface samples, got {self.samples}")
+            raise InputError(f"samples: expected at least 10 surface samples, got {self.samples}")
         if self.merge_radius < 0:
-            raise ValueError(f"merge_radius: expected >= 0, got {self.merge_radius}")
+            raise InputError(f"merge_radius: expected >= 0, got {self.merge_radius}")
         if not self.closing >= 0:
-            raise ValueError(f"closing: expected a probe radius >= 0 (0 turns it off), got {self.closing}")
+            raise InputError(f"closing: expected a probe radius >= 0 (0 turns it off), got {self.closing}")
         if not 0 <= self.medial_angle <= 180:
-            raise ValueError(f"medial_angle: expected degrees in [0, 180] (0 turns it off), got {self.medial_angle}")
+            raise InputError(f"medial_angle: expected degrees in [0, 180] (0 turns it off), got {self.medial_angle}")
         if not 0 <= self.prune_angle <= 180:
-            raise ValueError(f"prune_angle: expected degrees in [0, 180] (0 turns it off), got {self.prune_angle}")
+            raise InputError(f"prune_angle: expected degrees in [0, 180] (0 turns it off), got {self.prune_angle}")
         if not self.support_distance >= 0:
-            raise ValueError(f"support_distance: expected a length >= 0 (0 turns it off), got {self.support_distance}")
+            raise InputError(f"support_distance: expected a length >= 0 (0 turns it off), got {self.support_distance}")
         if self.time_limit <= 0:
-            raise ValueError(f"time_limit: expected a positive number of seconds, got {self.time_limit}")
-        from .selection import check_delta
+            raise InputError(f"time_limit: expected a positive number of seconds, got {self.time_limit}")
+        from drskel.validate import check_delta
 
         check_delta(self.delta)
         if self.delta_fraction is not None:
@@ -204,7 +206,7 @@ SKELETON_PRESETS: dict[str, dict] = {
 
 @dataclasses.dataclass(frozen=True)
 class OutlineConfig:
-    """How a 2D image or font glyph becomes a closed outline (lengths in pixels, see :mod:`drskel.outline`)."""
+    """How a 2D image or font glyph becomes a closed outline (lengths in pixels, see :mod:`drskel.io.outlines`)."""
 
     threshold: float = option(0.5, "ink level of the boundary in the smoothed image, in (0, 1)")
     invert: bool = option(False, "the image's ink is light on a dark background, not dark on light")
@@ -213,7 +215,7 @@ class OutlineConfig:
     glyph_margin: int = option(16, "empty pixels on each side of a font glyph")
 
     def __post_init__(self):
-        from .outline import check_glyph_frame, check_smoothing, check_threshold
+        from drskel.validate import check_glyph_frame, check_smoothing, check_threshold
 
         check_threshold(self.threshold)
         check_smoothing(self.smoothing)
@@ -245,7 +247,7 @@ def default_preset(dim: int) -> str:
 
 def _check_preset(name: str) -> None:
     if name not in FIT_PRESETS:
-        raise ValueError(f"preset: expected one of {', '.join(FIT_PRESETS)}, got {name!r}")
+        raise InputError(f"preset: expected one of {', '.join(FIT_PRESETS)}, got {name!r}")
 
 
 def add_arguments(parser: argparse.ArgumentParser, cls: type, group: str | None = None, prefix: str = "") -> None:
@@ -269,7 +271,7 @@ def add_arguments(parser: argparse.ArgumentParser, cls: type, group: str | None 
 
 def add_runtime_arguments(parser: argparse.ArgumentParser) -> None:
     """The options every command shares: backend, threads, log level."""
-    from . import backend
+    from drskel.runtime import backend
 
     parser.add_argument("--backend", choices=backend.BACKENDS, default="auto", help="Dr.Jit backend (auto: CUDA if present, else LLVM)")
     parser.add_argument("--threads", type=int, default=None, help="LLVM worker threads (default: all cores)")
@@ -278,7 +280,7 @@ def add_runtime_arguments(parser: argparse.ArgumentParser) -> None:
 
 def start(args: argparse.Namespace):
     """Set up logging and the backend from the runtime options; returns the active backend."""
-    from . import backend
+    from drskel.runtime import backend
 
     logging.basicConfig(level=args.log_level, format="%(levelname)s %(name)s: %(message)s")
     return backend.init(args.backend, args.threads)
@@ -296,7 +298,7 @@ def to_dict(config) -> dict:
 
 def write_config(path: str | Path, **sections) -> None:
     """Write the resolved configuration (``config.json``) beside the outputs."""
-    from .export import write_json
+    from drskel.io.files import write_json
 
     write_json(path, {name: to_dict(value) if dataclasses.is_dataclass(value) else value for name, value in sections.items()})
 

@@ -16,26 +16,56 @@ from typing import Callable
 
 import numpy as np
 
-from . import backend
-from .config import (
-    FitConfig, OutlineConfig, SkeletonConfig, default_preset, preset, skeleton_preset, to_dict, write_config,
+from drskel.config import (
+    FitConfig,
+    OutlineConfig,
+    SkeletonConfig,
+    default_preset,
+    preset,
+    skeleton_preset,
+    to_dict,
+    write_config,
 )
-from .export import atomic_write, write_json
-from .input import CLOUD_EXTENSIONS, MESH_EXTENSIONS, InputError, Normalization, PointCloud, load_point_cloud, normalize
-from .meshing import SkeletalMesh
-from .outline import IMAGE_EXTENSIONS, Outline, image_outline, load_image, outline_cloud, rasterize
-from .slices import default_slices, evaluate_slices, image_slice, write_exr, write_previews
-from .figures import comparison_sheet, plot_losses, render_points, render_skeleton
-from .figures2d import overlay_image, skeleton_svg, write_srgb_png
-from .render import SURFACE_VIEWS, write_png, write_surface_renders
-from .skeleton import Skeleton, extract_skeleton, write_skeleton
-from .train import COLUMNS, Checkpoint, FitResult, fit_field
+from drskel.errors import InputError
+from drskel.fit.train import COLUMNS, Checkpoint, FitResult, fit_field
+from drskel.io.clouds import (
+    CLOUD_EXTENSIONS,
+    MESH_EXTENSIONS,
+    Normalization,
+    PointCloud,
+    load_point_cloud,
+    normalize,
+)
+from drskel.io.files import atomic_write
+from drskel.io.outlines import (
+    IMAGE_EXTENSIONS,
+    PIXEL_FRAME,
+    Outline,
+    image_outline,
+    load_image,
+    outline_cloud,
+    rasterize,
+)
+from drskel.runtime import backend
+from drskel.skeleton.extract import Skeleton, extract_skeleton, write_skeleton
+from drskel.skeleton.meshing import SkeletalMesh
+from drskel.viz.figures import (
+    comparison_sheet,
+    plot_losses,
+    render_points,
+    render_skeleton,
+)
+from drskel.viz.figures2d import write_planar_skeleton
+from drskel.viz.render import SURFACE_VIEWS, write_png, write_surface_renders
+from drskel.viz.slices import (
+    default_slices,
+    evaluate_slices,
+    image_slice,
+    write_exr,
+    write_previews,
+)
 
 log = logging.getLogger(__name__)
-
-#: The pixel frame of 2D image and glyph outputs, as written to skeleton.json and config.json.
-PIXEL_FRAME = "pixels of the input image: x = column, y = H - 1 - row, pixel centres at integers"
-
 
 @dataclasses.dataclass(frozen=True, eq=False)
 class ShapeInput:
@@ -45,7 +75,7 @@ class ShapeInput:
     ----------
     cloud : PointCloud
         (N, dim) points with unit outward normals in input units (2D images and glyphs: the
-        pixel frame of :mod:`drskel.outline`).
+        pixel frame of :mod:`drskel.io.outlines`).
     outline : Outline or None
         The closed contours the cloud was sampled on (2D images and glyphs), else None.
     ink : numpy.ndarray or None
@@ -74,10 +104,10 @@ def load_input(
     Parameters
     ----------
     source : path, PointCloud, Outline or ShapeInput
-        An image (:data:`drskel.outline.IMAGE_EXTENSIONS`: 2D, its ink outlined by
-        :func:`drskel.outline.image_outline`), a point cloud or mesh file (see
-        :func:`drskel.input.load_point_cloud`), an oriented cloud, or an outline (e.g.
-        :func:`drskel.outline.font_outline`). A ShapeInput is returned unchanged.
+        An image (:data:`drskel.io.outlines.IMAGE_EXTENSIONS`: 2D, its ink outlined by
+        :func:`drskel.io.outlines.image_outline`), a point cloud or mesh file (see
+        :func:`drskel.io.clouds.load_point_cloud`), an oriented cloud, or an outline (e.g.
+        :func:`drskel.io.outlines.font_outline`). A ShapeInput is returned unchanged.
     outline_config : OutlineConfig
         Threshold, polarity and smoothing of an image.
     samples : int
@@ -160,7 +190,7 @@ def write_slices(out: Path, field, image_shape: tuple[int, int] | None = None) -
     """EXR slice stacks under ``out/slices`` and, with matplotlib, PNG previews under ``out/previews``.
 
     With ``image_shape`` (H, W) (a 2D field in an image's pixel frame) the one slice is that image's
-    pixel grid (:func:`drskel.slices.image_slice`), so u and ‖∇u‖ line up with the input pixel for pixel.
+    pixel grid (:func:`drskel.viz.slices.image_slice`), so u and ‖∇u‖ line up with the input pixel for pixel.
     """
     specs = default_slices(field) if image_shape is None else [image_slice(image_shape)]
     stack = evaluate_slices(field, specs)
@@ -201,34 +231,6 @@ def write_figures(out: Path, field, unit_cloud: PointCloud, skeleton: Skeleton |
         log.info("no sheet.png: %s", error)
 
 
-def write_planar_skeleton(
-    out: Path, mesh: SkeletalMesh, summary: dict, outline: Outline | None = None, ink: np.ndarray | None = None
-) -> None:
-    """The 2D outputs: ``skeleton.svg``, ``overlay.png`` and the graph in ``skeleton.json``.
-
-    ``mesh`` is the skeleton in input units (the pixel frame of an image or glyph), and so
-    is ``outline``; ``ink`` is the (H, W) image. ``summary`` is what
-    :func:`drskel.skeleton.write_skeleton` wrote to ``skeleton.json``, rewritten here with
-    the frame and the graph (vertices, radii, edges, triangles) added. The SVG needs an
-    outline and the overlay an image: without them neither is written.
-    """
-    if outline is not None:
-        skeleton_svg(out / "skeleton.svg", outline, mesh)
-    if ink is not None:
-        write_srgb_png(out / "overlay.png", overlay_image(ink, mesh))
-    graph = {
-        "vertices": mesh.vertices.tolist(),
-        "radii": mesh.radii.tolist(),
-        "edges": mesh.edges.tolist(),
-        "triangles": mesh.triangles.tolist(),
-    }
-    image_shape = ink.shape if ink is not None else (outline.image_shape if outline is not None else None)
-    frame = {"units": "input units", "image_shape": None}
-    if image_shape is not None:
-        frame = {"units": PIXEL_FRAME, "image_shape": list(image_shape)}
-    write_json(out / "skeleton.json", {**summary, "frame": frame, "graph": graph})
-
-
 def pipeline(
     source: str | Path | PointCloud | Outline | ShapeInput,
     fit_config: FitConfig | None = None,
@@ -254,19 +256,19 @@ def pipeline(
         How the skeleton is extracted; default: that preset's skeleton settings.
     out_dir : path, optional
         Folder for ``field.npz``, ``config.json``, ``losses.csv`` and the skeleton files
-        (see :func:`drskel.skeleton.write_skeleton`); nothing is written when None. A 2D
+        (see :func:`drskel.skeleton.extract.write_skeleton`); nothing is written when None. A 2D
         image or glyph adds ``skeleton.svg`` and ``overlay.png`` and the graph in
         ``skeleton.json``, all in the image's pixel frame (:func:`write_planar_skeleton`).
     fit_only : bool
         Stop after the fit.
     slices : bool
-        Write the EXR slice stacks of u, |grad u| and tv (``slices/``, see :mod:`drskel.slices`) and,
+        Write the EXR slice stacks of u, |grad u| and tv (``slices/``, see :mod:`drskel.viz.slices`) and,
         when matplotlib is installed, their PNG previews (``previews/``).
     render : bool
         Write ``losses.png``, the Mitsuba renders and the comparison sheet (see :func:`write_figures`),
         framed by the input's bounding box.
     callback : callable, optional
-        Per-step progress callback of :func:`drskel.train.fit_field`.
+        Per-step progress callback of :func:`drskel.fit.train.fit_field`.
     resume : Checkpoint, optional
         Continue an interrupted fit.
     outline_config : OutlineConfig

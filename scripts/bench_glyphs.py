@@ -1,13 +1,13 @@
 """Glyph benchmark: drskel against scikit-image's skeletons of degraded glyph images.
 
 Each glyph of two fonts (DejaVu Sans and DejaVu Serif from matplotlib by default) is
-outlined exactly (:func:`drskel.outline.font_outline`, 256 x 256 px, 16 px margin),
-rasterised, degraded (:mod:`drskel.degrade`, seeded), and skeletonised three ways from the
+outlined exactly (:func:`drskel.io.outlines.font_outline`, 256 x 256 px, 16 px margin),
+rasterised, degraded (:mod:`drskel.eval.degrade`, seeded), and skeletonised three ways from the
 *same* shape:
 
 * ``skeletonize`` and ``medial_axis`` (scikit-image) of the binary image
   ``gaussian(ink, 1 px) > 0.5``,
-* ``drskel``: the same level set as a sub-pixel outline (:func:`drskel.outline.image_outline`,
+* ``drskel``: the same level set as a sub-pixel outline (:func:`drskel.io.outlines.image_outline`,
   smoothing 1 px, threshold 0.5), sampled into 10 000 oriented points, fitted and
   skeletonised by :func:`drskel.pipeline.pipeline`: the ``glyph`` presets with
   :data:`BENCH_FIT` and :data:`BENCH_SKELETON` on top (200 Adam steps of 512 + 512 points,
@@ -40,11 +40,11 @@ The one cleaning step, the same for all methods: isolated ink components of area
 filled for anyone: a method must cope with them.
 
 Every skeleton is compared with the reference of the *clean* glyph, the pruned medial axis
-of its exact outline (:func:`drskel.medial.medial_axis`, θ = 150°, λ = 1 px):
+of its exact outline (:func:`drskel.eval.medial.medial_axis`, θ = 150°, λ = 1 px):
 
 * Hausdorff distance (symmetric, both sampled every 0.5 px) in px and relative to the
   diagonal of the glyph's bounding box;
-* spurious endpoints and branches (:func:`drskel.metrics.spurious_structure`, margin 2 %
+* spurious endpoints and branches (:func:`drskel.eval.metrics.spurious_structure`, margin 2 %
   of that diagonal beyond the reference endpoint's radius);
 * Betti numbers (b0 components, b1 loops) and whether they equal the clean glyph's.
 
@@ -143,7 +143,7 @@ def condition_seed(base: int, font_index: int, char: str, degradation_index: int
 
 def drop_small_components(outline, min_area: float):
     """The outline without outer contours of area < ``min_area`` (and the holes inside them)."""
-    from drskel.outline import Outline
+    from drskel.io.outlines import Outline
 
     areas = outline.signed_areas()
     dropped = [c for c, a in zip(outline.contours, areas) if 0 < a < min_area]
@@ -153,8 +153,8 @@ def drop_small_components(outline, min_area: float):
 
 
 def _inside(point, polygon) -> bool:
-    from drskel.medial import inside_outline
-    from drskel.outline import Outline
+    from drskel.eval.medial import inside_outline
+    from drskel.io.outlines import Outline
 
     return bool(inside_outline(point[None], Outline(contours=(polygon,)))[0])
 
@@ -164,7 +164,7 @@ def skimage_skeletons(ink: np.ndarray, min_area: float) -> dict:
     from scipy import ndimage
     from skimage import morphology
 
-    from drskel.medial import pixel_skeleton_graph
+    from drskel.eval.medial import pixel_skeleton_graph
 
     tic = time.perf_counter()
     binary = ndimage.gaussian_filter(ink, SMOOTHING, mode="constant") > THRESHOLD
@@ -185,7 +185,7 @@ def skimage_skeletons(ink: np.ndarray, min_area: float) -> dict:
 
 def drskel_skeleton(ink: np.ndarray, fit_config, skeleton_config, min_area: float, seed: int):
     """drskel's skeletal mesh (pixel frame) of the ink's outline, timed."""
-    from drskel.outline import image_outline, outline_cloud
+    from drskel.io.outlines import image_outline, outline_cloud
     from drskel.pipeline import pipeline
 
     tic = time.perf_counter()
@@ -197,7 +197,7 @@ def drskel_skeleton(ink: np.ndarray, fit_config, skeleton_config, min_area: floa
 
 def compare(mesh, reference, clean_betti, diagonal: float) -> dict:
     """The metrics of one skeleton (or None) against the clean reference."""
-    from drskel import metrics
+    from drskel.eval import metrics
 
     if mesh is None or len(mesh.vertices) == 0:
         # No skeleton (drskel failed, or nothing left to thin): no distances, no topology.
@@ -213,9 +213,10 @@ def compare(mesh, reference, clean_betti, diagonal: float) -> dict:
 
 def run_glyph(job: GlyphJob) -> tuple[list[dict], list[dict]]:
     """Every condition of one glyph: CSV rows, and the images and skeletons of the sheet's glyphs."""
-    from drskel import config, degrade, metrics
-    from drskel.medial import medial_axis
-    from drskel.outline import font_outline, rasterize
+    from drskel import config
+    from drskel.eval import degrade, metrics
+    from drskel.eval.medial import medial_axis
+    from drskel.io.outlines import font_outline, rasterize
 
     outline = font_outline(job.font, job.char)
     clean = rasterize(outline)
@@ -251,7 +252,7 @@ def run_glyph(job: GlyphJob) -> tuple[list[dict], list[dict]]:
 
 
 def init_worker(threads: int, log_level: str) -> None:
-    from drskel import backend
+    from drskel.runtime import backend
 
     logging.basicConfig(level=log_level, format="%(levelname)s %(name)s: %(message)s")
     for name in ("drskel",):
@@ -260,7 +261,7 @@ def init_worker(threads: int, log_level: str) -> None:
 
 
 def build_jobs(args) -> list[GlyphJob]:
-    from drskel.degrade import DEGRADATIONS
+    from drskel.eval.degrade import DEGRADATIONS
 
     names = args.degradations if args.degradations is not None else list(DEGRADATIONS)
     names = names[:1] if args.quick else names
@@ -492,7 +493,7 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     args.fit = parse_overrides(args.fit, FitConfig)
     args.skeleton = parse_overrides(args.skeleton, SkeletonConfig)
-    from drskel.degrade import DEGRADATIONS
+    from drskel.eval.degrade import DEGRADATIONS
 
     unknown = set(args.degradations or ()) - set(DEGRADATIONS)
     if unknown:

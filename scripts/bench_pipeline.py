@@ -22,11 +22,13 @@ import tempfile
 import time
 from pathlib import Path
 
-import drskel  # noqa: F401  (chooses the libLLVM first)
 import numpy as np
-from drskel import backend, metrics
+
+import drskel  # noqa: F401  (chooses the libLLVM first)
 from drskel.config import preset, skeleton_preset
+from drskel.eval import metrics
 from drskel.pipeline import pipeline
+from drskel.runtime import backend
 
 DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data"
 

@@ -37,13 +37,13 @@ def rss_mib() -> float:
 
 
 def drskel_worker(points: int, threads: int, steps: int, warmup: int) -> dict:
-    import drskel  # noqa: F401
     import numpy as np
 
-    from drskel import backend
+    import drskel  # noqa: F401
     from drskel.config import FitConfig
-    from drskel.input import PointCloud
-    from drskel.train import fit_field
+    from drskel.fit.train import fit_field
+    from drskel.io.clouds import PointCloud
+    from drskel.runtime import backend
 
     be = backend.init("llvm", threads)
     rng = np.random.default_rng(0)
@@ -87,14 +87,16 @@ def steps_for(points: int) -> int:
 
 def check_gradients(torch_python: str) -> float:
     """Max relative difference of drskel's float64 parameter gradient to PyTorch's double backward."""
-    import drskel  # noqa: F401
     import drjit as dr
     import numpy as np
 
-    from drskel import backend, field, losses
+    import drskel  # noqa: F401
     from drskel.config import FitConfig
-    from drskel.field import FieldSpec
-    from drskel.train import Batch, step_loss
+    from drskel.fields import neural as field
+    from drskel.fields.neural import FieldSpec
+    from drskel.fit import losses
+    from drskel.fit.train import Batch, step_loss
+    from drskel.runtime import backend
 
     be = backend.init("llvm")
     spec = FieldSpec()

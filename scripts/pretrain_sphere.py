@@ -11,11 +11,13 @@ import logging
 import sys
 from pathlib import Path
 
-import drskel  # noqa: F401  (chooses the libLLVM first)
 import numpy as np
-from drskel import backend, pretrained
-from drskel.field import FieldSpec, NeuralField
-from drskel.train import SPHERE_RADIUS, pretrain_sphere
+
+import drskel  # noqa: F401  (chooses the libLLVM first)
+from drskel.fields.neural import FieldSpec, NeuralField
+from drskel.fit import pretrained
+from drskel.fit.train import SPHERE_RADIUS, pretrain_sphere
+from drskel.runtime import backend
 
 DATA = Path(drskel.__file__).parent / "data"
 

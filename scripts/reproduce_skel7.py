@@ -6,7 +6,7 @@
 
 **The shape.** ``../shared/data/skel7/skel7_groundtruth.obj`` is a skeleton of balls (27 vertices
 ``v x y z r``, 21 edges, 8 triangles); the shape is the union of its sphere-swept edges (round
-cones) and triangles (hulls of three balls), whose exact SDF is :func:`drskel.sdf.sphere_mesh`.
+cones) and triangles (hulls of three balls), whose exact SDF is :func:`drskel.fields.analytic.sphere_mesh`.
 The true skeleton is that OBJ itself (edges and triangles), sampled every 0.02 units.
 
 **The inputs (the protocol; seeded, so anyone regenerates the same points).** All in the OBJ's
@@ -15,7 +15,7 @@ units; D = the bounding-box diagonal of the clean points.
 * ``clean``: 20 000 points with their exact normals, area-uniform on the surface: points drawn
   uniformly (seed 0) in the bounding box of the balls, those within 0.05 units of the surface kept
   (a thin shell, whose volume is proportional to the area it covers) and Newton-projected onto it
-  with the exact SDF (:func:`drskel.samples.project`), then 20 000 of them drawn (seed 0).
+  with the exact SDF (:func:`drskel.skeleton.samples.project`), then 20 000 of them drawn (seed 0).
   (Projecting points from the whole box instead favours convex parts; the tangential repulsion
   does not even that out at skel7's range of tube radii.)
 * ``crop1`` .. ``crop4`` (parts removed): the clean points minus those within 0.04 D of one
@@ -29,7 +29,7 @@ for the torus table) and its skeleton settings (theta-medial candidates at 150 d
 ``DELTA``). *Ours*: sine + TV + learning points. *SIREN*: sine, no TV, no
 learning points. *IGR-like*: SoftPlus (β = 100, geometric initialisation), no TV, no learning
 points. *Coverage Axis*: candidates = the inner Voronoi poles of the input, the same selection (δ)
-and meshing (:func:`drskel.skeleton.coverage_axis`). *skimage*: scikit-image's ``skeletonize`` of a
+and meshing (:func:`drskel.skeleton.extract.coverage_axis`). *skimage*: scikit-image's ``skeletonize`` of a
 voxelisation of the *true* shape (voxel 0.06 units) -- a cheap reference, the same for every row,
 so it is run once, on the ``clean`` row; it needs scikit-image (``pip install -e '.[bench]'``).
 
@@ -44,7 +44,6 @@ import sys
 from pathlib import Path
 
 import numpy as np
-
 import tables
 
 OBJ = tables.DATA / "skel7" / "skel7_groundtruth.obj"
@@ -73,20 +72,20 @@ QUICK_FIT = dict(steps=40, batch_surface=512, batch_box=512, learning_points=200
 
 
 def ground_truth():
-    from drskel.export import read_skeleton_obj
+    from drskel.io.files import read_skeleton_obj
 
     return read_skeleton_obj(OBJ)
 
 
 def shape_sdf():
     mesh = ground_truth()
-    from drskel.sdf import sphere_mesh
+    from drskel.fields.analytic import sphere_mesh
 
     return sphere_mesh(mesh.vertices, mesh.radii, mesh.edges, mesh.triangles)
 
 
 def truth_points() -> np.ndarray:
-    from drskel import metrics
+    from drskel.eval import metrics
 
     mesh = ground_truth()
     return metrics.sample_skeleton(mesh.vertices, mesh.edges, mesh.triangles, TRUTH_SPACING)
@@ -94,9 +93,9 @@ def truth_points() -> np.ndarray:
 
 def clean_cloud(count: int = CLEAN_COUNT):
     """``count`` area-uniform points with exact normals on the shape's surface (see the protocol)."""
-    from drskel.input import PointCloud
-    from drskel.samples import project, unit_normals
-    from drskel.sdf import evaluate
+    from drskel.fields.analytic import evaluate
+    from drskel.io.clouds import PointCloud
+    from drskel.skeleton.samples import project, unit_normals
 
     mesh, sdf = ground_truth(), shape_sdf()
     lo = (mesh.vertices - mesh.radii[:, None]).min(axis=0) - SHELL
@@ -114,8 +113,8 @@ def clean_cloud(count: int = CLEAN_COUNT):
 
 def variant(clean, name: str):
     """The input ``name`` of :data:`ROWS` derived from the clean cloud (see the protocol)."""
-    from drskel import metrics
-    from drskel.input import PointCloud
+    from drskel.eval import metrics
+    from drskel.io.clouds import PointCloud
 
     points, normals = clean.points, clean.normals
     diagonal = metrics.bbox_diagonal(points)
@@ -139,10 +138,10 @@ def variant(clean, name: str):
 
 def voxel_skeleton(voxel: float = VOXEL):
     """scikit-image's 3D thinning of the true shape voxelised at ``voxel``: (points, b0, None)."""
-    from skimage.morphology import skeletonize
     from scipy import ndimage
+    from skimage.morphology import skeletonize
 
-    from drskel.sdf import evaluate
+    from drskel.fields.analytic import evaluate
 
     mesh = ground_truth()
     lo = (mesh.vertices - mesh.radii[:, None]).min(axis=0) - 2 * voxel
@@ -178,7 +177,7 @@ def section(records: list[dict], quick: bool) -> str:
 
 @functools.lru_cache(maxsize=1)
 def truth_betti() -> tuple[int, int]:
-    from drskel import metrics
+    from drskel.eval import metrics
 
     mesh = ground_truth()
     sides = np.concatenate([mesh.edges, mesh.triangles[:, [0, 1]], mesh.triangles[:, [1, 2]], mesh.triangles[:, [2, 0]]])
@@ -196,8 +195,8 @@ def main() -> int:
         return 2
 
     import drskel  # noqa: F401  (chooses the libLLVM before Dr.Jit loads)
-    from drskel import backend
     from drskel.config import preset, skeleton_preset
+    from drskel.runtime import backend
 
     backend.init("llvm", args.threads)
     names = ("clean", "var0.5") if args.quick else tuple(args.rows or ROWS)

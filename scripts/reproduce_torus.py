@@ -23,7 +23,6 @@ from __future__ import annotations
 import sys
 
 import numpy as np
-
 import tables
 
 # the paper's Table 2, column "Ours" (candidate Hausdorff distance, input units)
@@ -84,7 +83,7 @@ def main() -> int:
 
     import drskel  # noqa: F401  (chooses the libLLVM before Dr.Jit loads)
     from drskel.config import preset, skeleton_preset
-    from drskel.input import load_point_cloud
+    from drskel.io.clouds import load_point_cloud
 
     names = ["noise0.01"] if args.quick else (args.rows or list(CORE_RADIUS))
     rows = []

@@ -56,8 +56,8 @@ class Method:
     skeleton : dict
         :class:`drskel.config.SkeletonConfig` overrides over the table's base configuration.
     kind : str
-        ``"neural"`` (fit + :func:`drskel.skeleton.extract_skeleton`), ``"coverage_axis"``
-        (:func:`drskel.skeleton.coverage_axis` on the input) or ``"reference"`` (a skeleton the
+        ``"neural"`` (fit + :func:`drskel.skeleton.extract.extract_skeleton`), ``"coverage_axis"``
+        (:func:`drskel.skeleton.extract.coverage_axis` on the input) or ``"reference"`` (a skeleton the
         row supplies itself, e.g. scikit-image's thinning).
     """
 
@@ -74,7 +74,7 @@ class Row:
     Attributes
     ----------
     name : str
-    cloud : drskel.input.PointCloud
+    cloud : drskel.io.clouds.PointCloud
         (N, 3) points and unit normals, input units.
     truth : numpy.ndarray
         (M, 3) dense samples of the true skeleton, input units.
@@ -106,14 +106,14 @@ class Table:
 
 def _worker_init(threads: int) -> None:
     import drskel  # noqa: F401  (chooses the libLLVM first)
-    from drskel import backend
+    from drskel.runtime import backend
 
     logging.basicConfig(level=logging.WARNING)
     backend.init("llvm", threads)
 
 
 def _distances(points: np.ndarray, truth: np.ndarray, diagonal: float, prefix: str) -> dict:
-    from drskel import metrics
+    from drskel.eval import metrics
 
     forward, backward = metrics.nearest_distances(points, truth), metrics.nearest_distances(truth, points)
     hd = float(max(forward.max(), backward.max()))
@@ -124,7 +124,7 @@ def _distances(points: np.ndarray, truth: np.ndarray, diagonal: float, prefix: s
 
 def measure(skeleton, normalization, truth: np.ndarray, diagonal: float, spacing: float) -> dict:
     """Candidate-set and skeleton distances to the truth (input units and / diagonal), counts, Betti."""
-    from drskel import metrics
+    from drskel.eval import metrics
 
     mesh = skeleton.mesh
     dense = normalization.from_unit(metrics.sample_skeleton(
@@ -157,9 +157,10 @@ def _affordable_spacing(mesh, spacing: float) -> float:
 
 def _run_group(table: Table, row: Row, methods: tuple, render_dir: Path | None) -> list[dict]:
     """One row and the methods that share one fit (or one non-neural method)."""
-    from drskel import backend, metrics
-    from drskel.input import normalize
-    from drskel.skeleton import coverage_axis, extract_skeleton
+    from drskel.eval import metrics
+    from drskel.io.clouds import normalize
+    from drskel.runtime import backend
+    from drskel.skeleton.extract import coverage_axis, extract_skeleton
 
     threads = backend.current().threads
     diagonal = metrics.bbox_diagonal(row.cloud.points)
@@ -212,8 +213,8 @@ def cached_fit(fields: Path | None, table: str, row: Row, unit_cloud, fit_config
     skeleton stage reruns that stage alone. A fit is deterministic for a seed on one backend, so
     the loaded field is the one a new fit would give there. Without ``fields``, it fits.
     """
-    from drskel.field import load_field
-    from drskel.train import fit_field
+    from drskel.fields.neural import load_field
+    from drskel.fit.train import fit_field
 
     path = None
     if fields is not None:
@@ -233,8 +234,8 @@ def cached_fit(fields: Path | None, table: str, row: Row, unit_cloud, fit_config
 
 
 def _render(path: Path, field, skeleton, unit_cloud) -> None:
-    from drskel.figures import render_skeleton
-    from drskel.render import write_png
+    from drskel.viz.figures import render_skeleton
+    from drskel.viz.render import write_png
 
     bounds = tuple(map(tuple, (unit_cloud.points.min(axis=0), unit_cloud.points.max(axis=0))))
     write_png(path, render_skeleton(field, skeleton, (0.0, -1.0, 1.2), (320, 320), bounds))

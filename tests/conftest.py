@@ -5,7 +5,7 @@ from pathlib import Path
 import pytest
 
 import drskel  # noqa: F401  (chooses the libLLVM before anything imports drjit)
-from drskel import backend
+from drskel.runtime import backend
 
 DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data"
 

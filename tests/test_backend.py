@@ -2,7 +2,7 @@
 
 import pytest
 
-from drskel import backend
+from drskel.runtime import backend
 
 
 def touch(folder, name):

@@ -1,18 +1,23 @@
-"""Tests of drskel.candidates on analytic fields with known medial axes."""
+"""Tests of drskel.skeleton.candidates on analytic fields with known medial axes."""
 
 import dataclasses
 
-import drskel  # noqa: F401  (picks the libLLVM before drjit is imported)
 import drjit as dr
 import numpy as np
 import pytest
 from scipy.spatial import cKDTree
 
-from drskel import sdf
-from drskel.candidates import (
-    Candidates, medial_candidates, merge_candidates, trace_candidates, voronoi_pole_candidates, winding_number,
+import drskel  # noqa: F401  (picks the libLLVM before drjit is imported)
+from drskel.fields import analytic as sdf
+from drskel.skeleton.candidates import (
+    Candidates,
+    medial_candidates,
+    merge_candidates,
+    trace_candidates,
+    voronoi_pole_candidates,
+    winding_number,
 )
-from drskel.samples import sample_surface
+from drskel.skeleton.samples import sample_surface
 
 DIAGONAL = 2 * np.sqrt(3)
 
@@ -112,7 +117,7 @@ def test_rays_stop_at_the_box_edge(caplog):
     assert segment_distance(c.points, field.a, field.b).max() < 1e-3
     # With a single marching step most rays are still inside: they end there, and it is logged.
     samples = sample_surface(field, 200, repulsion=False)
-    with caplog.at_level("INFO", logger="drskel.candidates"):
+    with caplog.at_level("INFO", logger="drskel.skeleton.candidates"):
         short = trace_candidates(field, samples, criterion="depth", ray_steps=1)
     assert "still inside after ray_steps=1 steps" in caplog.text and len(short) == len(samples)
 

@@ -2,7 +2,7 @@ import numpy as np
 import pytest
 from scipy import ndimage
 
-from drskel import degrade
+from drskel.eval import degrade
 
 
 def disk(radius=40.0, size=128):

@@ -7,8 +7,8 @@ import numpy as np
 import pytest
 import trimesh
 
-from drskel import export
-from drskel.selection import Selection
+from drskel.io import files as export
+from drskel.skeleton.selection import Selection
 
 SKEL7 = Path(__file__).resolve().parents[1] / ".." / "shared" / "data" / "skel7" / "skel7_groundtruth.obj"
 

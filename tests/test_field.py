@@ -3,8 +3,9 @@
 import numpy as np
 import pytest
 
-from drskel import field, sdf
-from drskel.field import FieldSpec, NeuralField
+from drskel.fields import analytic as sdf
+from drskel.fields import neural as field
+from drskel.fields.neural import FieldSpec, NeuralField
 
 EPS = 1e-6
 
@@ -68,7 +69,7 @@ def test_per_lane_evaluation_matches_tensor_path(activation, dim):
 
 
 def test_save_and_load_round_trip(tmp_path):
-    from drskel.input import Normalization
+    from drskel.io.clouds import Normalization
 
     f = NeuralField(FieldSpec(dim=2, width=8, depth=2), field.init_params(FieldSpec(dim=2, width=8, depth=2), 1),
                     Normalization(np.array([1.0, 2.0]), 0.5))
@@ -94,7 +95,7 @@ def test_spec_rejects_bad_values():
 
 
 def test_packaged_sphere_is_a_sphere_sdf():
-    from drskel import pretrained
+    from drskel.fit import pretrained
 
     spec = FieldSpec()
     f = NeuralField(spec, pretrained.sphere_params(spec))

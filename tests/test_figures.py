@@ -5,8 +5,10 @@ import math
 import numpy as np
 import pytest
 
-from drskel import figures, render, sdf, train
-from drskel.meshing import SkeletalMesh
+from drskel.fields import analytic as sdf
+from drskel.fit import train
+from drskel.skeleton.meshing import SkeletalMesh
+from drskel.viz import figures, render
 
 pytest.importorskip("matplotlib")
 

@@ -8,8 +8,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from drskel import field
 from drskel.config import FIT_PRESETS, SKELETON_PRESETS
+from drskel.fields import neural as field
 
 FAST = ["--steps", "30", "--batch-surface", "512", "--batch-box", "512", "--learning-points", "128", "--threads", "2"]
 
@@ -114,7 +114,7 @@ def test_image_input_writes_2d_outputs_in_the_pixel_frame(tmp_path):
     import OpenEXR
     from PIL import Image
 
-    from drskel.export import read_skeleton_ply
+    from drskel.io.files import read_skeleton_ply
 
     ring_png(tmp_path / "ring.png", invert=True)
     result = run(["ring.png", "--invert", *QUICK_2D, "--out", "ring"], tmp_path)

@@ -8,10 +8,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from drskel import metrics
 from drskel.config import preset, skeleton_preset
-from drskel.glyphs import glyph_label
-from drskel.outline import Outline
+from drskel.eval import metrics
+from drskel.io.outlines import Outline, glyph_label
 from drskel.pipeline import pipeline
 
 #: Short fits: a few hundred steps at small batches (seconds each).
@@ -50,8 +49,8 @@ def test_glyph_labels_are_safe_and_case_distinct():
 def test_2d_figures_are_in_the_pixel_frame(tmp_path):
     import xml.etree.ElementTree as ElementTree
 
-    from drskel.figures2d import COLORS, contact_sheet, overlay_image, skeleton_svg
-    from drskel.meshing import SkeletalMesh
+    from drskel.skeleton.meshing import SkeletalMesh
+    from drskel.viz.figures2d import COLORS, contact_sheet, overlay_image, skeleton_svg
 
     square = Outline((polygon((9.5, 9.5), (49.5, 9.5), (49.5, 29.5), (9.5, 29.5)),), image_shape=(40, 60))
     mesh = SkeletalMesh(np.array([[19.5, 19.5], [39.5, 19.5], [29.5, 25.0]]), np.array([10.0, 10.0, 4.5]),

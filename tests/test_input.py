@@ -1,4 +1,4 @@
-"""Tests of drskel.input: every reader, normalisation, mesh sampling and every bad-input message."""
+"""Tests of drskel.io.clouds: every reader, normalisation, mesh sampling and every bad-input message."""
 
 import json
 import logging
@@ -7,7 +7,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from drskel.input import (
+from drskel.io.clouds import (
     MIN_POINTS,
     InputError,
     Normalization,
@@ -170,7 +170,7 @@ def test_save_rejects_unknown_extension(tmp_path):
 def test_obj_cube_of_quads(tmp_path, style, caplog):
     path = write_obj(tmp_path / "cube.obj", CUBE_VERTICES, CUBE_QUADS, style)
     count = 60_000
-    with caplog.at_level(logging.INFO, logger="drskel.input"):
+    with caplog.at_level(logging.INFO, logger="drskel.io.clouds"):
         cloud = load_point_cloud(path, mesh_samples=count, seed=3)
     assert len(cloud) == count
     assert "flipping" not in caplog.text and "not a closed" not in caplog.text
@@ -185,7 +185,7 @@ def test_obj_cube_of_quads(tmp_path, style, caplog):
 
 def test_inward_closed_mesh_is_flipped(tmp_path, caplog):
     path = write_obj(tmp_path / "inward.obj", CUBE_VERTICES, [quad[::-1] for quad in CUBE_QUADS])
-    with caplog.at_level(logging.INFO, logger="drskel.input"):
+    with caplog.at_level(logging.INFO, logger="drskel.io.clouds"):
         cloud = load_point_cloud(path, mesh_samples=2000)
     on_cube_surface(cloud.points, cloud.normals)
     assert "flipping its normals" in caplog.text and "inward.obj" in caplog.text
@@ -195,7 +195,7 @@ def test_open_mesh_keeps_its_winding(tmp_path, caplog):
     # The cube without its top, wound inward: not closed, so nothing tells outside from inside.
     inward_open = [quad[::-1] for quad in CUBE_QUADS if quad != [4, 5, 6, 7]]
     path = write_obj(tmp_path / "open.obj", CUBE_VERTICES, inward_open)
-    with caplog.at_level(logging.INFO, logger="drskel.input"):
+    with caplog.at_level(logging.INFO, logger="drskel.io.clouds"):
         cloud = load_point_cloud(path, mesh_samples=2000)
     inward = np.einsum("ij,ij->i", cloud.normals, cloud.points - 0.5) < 0
     assert np.all(inward)
@@ -241,7 +241,7 @@ def test_ply_mesh_with_vertex_normals_is_sampled_as_a_mesh(tmp_path, caplog):
     columns = [(name, "f8") for name in ("x", "y", "z", "nx", "ny", "nz")]
     values = np.hstack([CUBE_VERTICES, CUBE_VERTICES - 0.5])
     path = write_ply(tmp_path / "cube.ply", columns, values, "ascii", faces=CUBE_TRIANGLES)
-    with caplog.at_level(logging.INFO, logger="drskel.input"):
+    with caplog.at_level(logging.INFO, logger="drskel.io.clouds"):
         cloud = load_point_cloud(path, mesh_samples=3000)
     on_cube_surface(cloud.points, cloud.normals)
     assert "sampling the mesh rather than using its vertex normals" in caplog.text
@@ -526,7 +526,7 @@ def test_reference_spot_mesh(caplog):
     if not path.exists():
         pytest.skip(f"{path} absent")
     trimesh = pytest.importorskip("trimesh")
-    with caplog.at_level(logging.INFO, logger="drskel.input"):
+    with caplog.at_level(logging.INFO, logger="drskel.io.clouds"):
         cloud = load_point_cloud(path, mesh_samples=20_000)
     assert len(cloud) == 20_000 and "not a closed" not in caplog.text
     mesh = trimesh.load(path, process=False)

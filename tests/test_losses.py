@@ -1,7 +1,7 @@
 """Every loss term's parameter gradient against float64 central finite differences.
 
 Dr.Jit 1.5 can silently drop gradient contributions (a gather-of-gather built twice), so each
-term is checked alone *and* through :func:`drskel.train.step_loss`, which shares one set of
+term is checked alone *and* through :func:`drskel.fit.train.step_loss`, which shares one set of
 parameter slices across the three field evaluations exactly as training does.
 """
 
@@ -9,10 +9,12 @@ import drjit as dr
 import numpy as np
 import pytest
 
-from drskel import backend, field, losses
 from drskel.config import FitConfig
-from drskel.field import FieldSpec
-from drskel.train import Batch, step_loss
+from drskel.fields import neural as field
+from drskel.fields.neural import FieldSpec
+from drskel.fit import losses
+from drskel.fit.train import Batch, step_loss
+from drskel.runtime import backend
 
 ALL_ON = {name: 1.0 for name in losses.TERMS}
 

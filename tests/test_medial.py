@@ -1,8 +1,8 @@
 import numpy as np
 import pytest
 
-from drskel import medial, metrics
-from drskel.outline import Outline
+from drskel.eval import medial, metrics
+from drskel.io.outlines import Outline
 
 
 def rectangle(x0, y0, x1, y1):
@@ -97,7 +97,7 @@ def test_glyph_axes_have_the_glyph_topology(font, char):
     pytest.importorskip("fontTools")
     from pathlib import Path
 
-    from drskel.outline import font_outline
+    from drskel.io.outlines import font_outline
 
     outline = font_outline(Path(matplotlib.get_data_path()) / "fonts" / "ttf" / font, char)
     areas = outline.signed_areas()

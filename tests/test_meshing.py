@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 from scipy.spatial import ConvexHull, Delaunay
 
-from drskel import meshing
+from drskel.skeleton import meshing
 
 
 def orthospheres(points, weights, simplices):
@@ -169,7 +169,7 @@ def broken_ring(radius, step_degrees, every, first, last):
 def test_connect_components_closes_a_loop_that_the_cover_broke():
     # A ring (centre radius 0.5, half-width 0.1); candidates every 2 degrees on its axis, the skeleton an
     # open chain of every tenth of them: its two ends, 40 degrees apart, lie on the ring's one loop.
-    from drskel import sdf
+    from drskel.fields import analytic as sdf
 
     mesh, points, radii, selected = broken_ring(0.5, 2.0, 10, 10, 170)
     closed, joins = meshing.connect_components(mesh, points, radii, selected, sdf.Annulus(0.5, 0.1), 0.01)
@@ -184,7 +184,7 @@ def test_connect_components_closes_a_loop_that_the_cover_broke():
 @pytest.mark.parametrize("hole, joins", [(0.01, 1), (0.03, 0)])
 def test_connect_components_closes_a_loop_only_round_a_hole_deeper_than_asked(hole, joins):
     # A thick ring round a pinhole of radius 0.02 (centre radius 0.12, half-width 0.1), broken as above.
-    from drskel import sdf
+    from drskel.fields import analytic as sdf
 
     mesh, points, radii, selected = broken_ring(0.12, 10.0, 3, 3, 33)
     closed, made = meshing.connect_components(mesh, points, radii, selected, sdf.Annulus(0.12, 0.1), 0.005, hole)
@@ -214,6 +214,6 @@ def test_prune_corner_spurs_removes_an_end_that_covers_one_corner():
 
 
 def meshing_betti(mesh):
-    from drskel.metrics import betti_numbers
+    from drskel.eval.metrics import betti_numbers
 
     return betti_numbers(len(mesh.vertices), mesh.edges, mesh.triangles)

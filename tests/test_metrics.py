@@ -4,8 +4,8 @@ import numpy as np
 import pytest
 from scipy.spatial import cKDTree
 
-from drskel import metrics
-from drskel.meshing import SkeletalMesh
+from drskel.eval import metrics
+from drskel.skeleton.meshing import SkeletalMesh
 
 
 def cycle(n):

@@ -7,9 +7,16 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from drskel import outline
-from drskel.input import InputError
-from drskel.outline import Outline, font_outline, image_outline, load_image, outline_cloud, rasterize
+from drskel.io import outlines as outline
+from drskel.io.clouds import InputError
+from drskel.io.outlines import (
+    Outline,
+    font_outline,
+    image_outline,
+    load_image,
+    outline_cloud,
+    rasterize,
+)
 
 
 def circle(center, radius, count=4000, clockwise=False):
@@ -259,8 +266,8 @@ def test_outline_validation():
 
 
 def test_field_outline_traces_the_zero_level_set_with_holes_clockwise():
-    from drskel import sdf
-    from drskel.outline import field_outline
+    from drskel.fields import analytic as sdf
+    from drskel.io.outlines import field_outline
 
     ring = field_outline(sdf.Annulus(0.5, 0.2), resolution=256)
     assert len(ring.contours) == 2

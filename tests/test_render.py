@@ -8,7 +8,10 @@ import drjit as dr
 import numpy as np
 import pytest
 
-from drskel import field, pretrained, render, sdf
+from drskel.fields import analytic as sdf
+from drskel.fields import neural as field
+from drskel.fit import pretrained
+from drskel.viz import render
 
 SIZE = (64, 64)
 RADIUS = 0.5

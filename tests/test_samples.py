@@ -1,22 +1,23 @@
-"""Tests of drskel.samples on exact analytic fields (known surfaces and normals)."""
+"""Tests of drskel.skeleton.samples on exact analytic fields (known surfaces and normals)."""
 
 import dataclasses
 
-import drskel  # noqa: F401  (picks the libLLVM before drjit is imported)
 import drjit as dr
 import numpy as np
 import pytest
 from scipy.spatial import cKDTree
 
-from drskel import backend, sdf
-from drskel.backend import ALIGNMENT, aligned_copy
-from drskel.samples import (
+import drskel  # noqa: F401  (picks the libLLVM before drjit is imported)
+from drskel.fields import analytic as sdf
+from drskel.runtime import backend
+from drskel.runtime.backend import ALIGNMENT, aligned_copy
+from drskel.skeleton.samples import (
     SurfaceSamples,
     narrow_gap,
-    small_cavities,
     project,
     repulsion_constants,
     sample_surface,
+    small_cavities,
     unsupported,
 )
 

@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from drskel import sdf
+from drskel.fields import analytic as sdf
 
 
 def brute_force_hull_distance(points, centres, radii, steps=200):

@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 import scipy.sparse
 
-from drskel import selection
+from drskel.skeleton import selection
 
 
 def line_instance(dim):
@@ -144,7 +144,7 @@ def test_greedy_cover_covers_everything_coverable():
 def test_uncovered_samples_are_reported_and_left_out(caplog):
     samples, centers, radii, delta = line_instance(2)
     far = np.array([[100.0, 0.0], [0.0, 50.0]])
-    with caplog.at_level(logging.WARNING, logger="drskel.selection"):
+    with caplog.at_level(logging.WARNING, logger="drskel.skeleton.selection"):
         result = selection.select_cover(np.vstack([samples, far]), centers, radii, delta)
     np.testing.assert_array_equal(result.uncovered, [9, 10])
     np.testing.assert_array_equal(result.indices, [1, 4, 7])
@@ -152,7 +152,7 @@ def test_uncovered_samples_are_reported_and_left_out(caplog):
 
 
 def test_no_coverable_sample_gives_the_empty_cover(caplog):
-    with caplog.at_level(logging.WARNING, logger="drskel.selection"):
+    with caplog.at_level(logging.WARNING, logger="drskel.skeleton.selection"):
         result = selection.select_cover([[5.0, 5.0]], [[0.0, 0.0]], [0.1], 0.1)
     assert len(result.indices) == 0 and result.objective == 0 and result.gap == 0
     np.testing.assert_array_equal(result.uncovered, [0])
@@ -160,7 +160,7 @@ def test_no_coverable_sample_gives_the_empty_cover(caplog):
 
 def test_time_limit_without_incumbent_falls_back_to_greedy(caplog):
     coverage = random_coverage(np.random.default_rng(1), 300, 200, 0.05)
-    with caplog.at_level(logging.WARNING, logger="drskel.selection"):
+    with caplog.at_level(logging.WARNING, logger="drskel.skeleton.selection"):
         result = selection.solve_cover(coverage, time_limit=1e-9)
     assert result.solver == "greedy"
     assert result.status == "Time limit reached"
@@ -184,7 +184,7 @@ def test_time_limit_with_incumbent_keeps_it_and_reports_the_gap():
 def test_reductions_are_skipped_beyond_the_size_limit(monkeypatch, caplog):
     samples, centers, radii, delta = line_instance(3)
     monkeypatch.setattr(selection, "MAX_REDUCTION_PAIRS", 0)
-    with caplog.at_level(logging.INFO, logger="drskel.selection"):
+    with caplog.at_level(logging.INFO, logger="drskel.skeleton.selection"):
         result = selection.select_cover(samples, centers, radii, delta)
     np.testing.assert_array_equal(result.indices, [1, 4, 7])
     assert any("skipping the exact reductions" in record.getMessage() for record in caplog.records)

@@ -5,12 +5,13 @@ import json
 import numpy as np
 import pytest
 
-from drskel import metrics, sdf
 from drskel.config import SkeletonConfig
-from drskel.export import read_skeleton_ply
-from drskel.input import Normalization
-from drskel.samples import sample_surface
-from drskel.skeleton import coverage_axis, extract_skeleton, write_skeleton
+from drskel.eval import metrics
+from drskel.fields import analytic as sdf
+from drskel.io.clouds import Normalization
+from drskel.io.files import read_skeleton_ply
+from drskel.skeleton.extract import coverage_axis, extract_skeleton, write_skeleton
+from drskel.skeleton.samples import sample_surface
 
 EXACT = dict(criterion="depth", radius="field", samples=4000, repulsion_iterations=30, delta=0.02)
 DIAGONAL = 2 * np.sqrt(3)
@@ -200,8 +201,8 @@ def test_skeleton_command_on_a_saved_field(tmp_path):
     import subprocess
     import sys
 
-    from drskel import pretrained
-    from drskel.field import FieldSpec, NeuralField
+    from drskel.fields.neural import FieldSpec, NeuralField
+    from drskel.fit import pretrained
 
     spec = FieldSpec()
     NeuralField(spec, pretrained.sphere_params(spec), Normalization(np.zeros(3), 2.0)).save(tmp_path / "field.npz")
@@ -227,8 +228,8 @@ def test_skeleton_command_on_a_2d_field_uses_the_glyph_settings_and_draws_the_sv
     import subprocess
     import sys
 
-    from drskel import pretrained
-    from drskel.field import FieldSpec, NeuralField
+    from drskel.fields.neural import FieldSpec, NeuralField
+    from drskel.fit import pretrained
 
     spec = FieldSpec(dim=2)
     NeuralField(spec, pretrained.sphere_params(spec), Normalization(np.array([50.0, 40.0]), 0.02)).save(

@@ -6,11 +6,17 @@ import numpy as np
 import pytest
 
 import drskel  # noqa: F401  (chooses the libLLVM before drjit/mitsuba)
-from drskel import backend
-from drskel.field import FieldSpec, NeuralField
-from drskel.input import Normalization
-from drskel.pretrained import sphere_params
-from drskel.slices import SliceSpec, default_slices, evaluate_slices, write_exr, write_previews
+from drskel.fields.neural import FieldSpec, NeuralField
+from drskel.fit.pretrained import sphere_params
+from drskel.io.clouds import Normalization
+from drskel.runtime import backend
+from drskel.viz.slices import (
+    SliceSpec,
+    default_slices,
+    evaluate_slices,
+    write_exr,
+    write_previews,
+)
 
 OpenEXR = pytest.importorskip("OpenEXR")
 

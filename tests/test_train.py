@@ -6,10 +6,10 @@ import signal
 import numpy as np
 import pytest
 
-from drskel import input as inp
 from drskel.config import FitConfig, preset
-from drskel.shapes import torus_cloud
-from drskel.train import Checkpoint, fit_field
+from drskel.fit.train import Checkpoint, fit_field
+from drskel.io import clouds as inp
+from drskel.io.demo import torus_cloud
 
 SMALL = dict(batch_surface=1024, batch_box=1024, learning_points=256)
 

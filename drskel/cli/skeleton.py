@@ -1,0 +1,82 @@
+"""Command line: ``python -m drskel.skeleton FIELD.npz --out DIR``, the skeleton of a field written by
+``python -m drskel.fit``. Exit codes: 0 done, 2 bad input or arguments."""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import sys
+from pathlib import Path
+
+from drskel.config import (
+    SKELETON_PRESETS,
+    SkeletonConfig,
+    add_arguments,
+    add_runtime_arguments,
+    default_preset,
+    overrides_from,
+    skeleton_preset,
+    start,
+    write_config,
+)
+from drskel.io.outlines import Outline, field_outline
+from drskel.runtime.backend import BackendError
+from drskel.skeleton.extract import Skeleton, extract_skeleton, write_skeleton
+from drskel.skeleton.meshing import SkeletalMesh
+from drskel.viz.figures2d import write_planar_skeleton
+
+log = logging.getLogger("drskel.skeleton")
+
+
+def _write_planar_field_skeleton(out: Path, field, skeleton: Skeleton, summary: dict) -> None:
+    """``skeleton.svg`` and the graph in ``skeleton.json`` of a 2D field's skeleton, in input units.
+
+    The outline drawn is the field's zero level set (:func:`drskel.io.outlines.field_outline`):
+    the input's outline is not stored with the field.
+    """
+    norm = field.normalization
+    outline = field_outline(field, source=str(out / "field.npz"))
+    outline = Outline(tuple(norm.from_unit(contour) for contour in outline.contours), source=outline.source)
+    mesh = SkeletalMesh(norm.from_unit(skeleton.mesh.vertices), norm.length_from_unit(skeleton.mesh.radii),
+                        skeleton.mesh.edges, skeleton.mesh.triangles)
+    write_planar_skeleton(Path(out), mesh, summary, outline)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="python -m drskel.skeleton",
+        description="Extract the skeleton of a fitted field (field.npz from python -m drskel.fit).",
+    )
+    parser.add_argument("field", type=Path, help="field.npz written by python -m drskel.fit")
+    parser.add_argument("--out", type=Path, default=None, help="output folder (default: the field's folder)")
+    parser.add_argument("--preset", choices=sorted(SKELETON_PRESETS), default=None,
+                        help="skeleton settings to start from (default: glyph for a 2D field, fast for 3D)")
+    add_runtime_arguments(parser)
+    add_arguments(parser, SkeletonConfig, "skeleton")
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    from drskel.fields.neural import load_field
+
+    try:
+        overrides = overrides_from(args, SkeletonConfig)
+        start(args)
+        field = load_field(args.field)
+        config = skeleton_preset(args.preset if args.preset is not None else default_preset(field.dim), **overrides)
+        skeleton = extract_skeleton(field, config)
+    except (ValueError, BackendError) as error:
+        parser.exit(2, f"{parser.prog}: error: {error}\n")
+    out = args.out if args.out is not None else args.field.parent
+    summary = write_skeleton(out, skeleton, field.normalization)
+    if field.dim == 2:
+        _write_planar_field_skeleton(out, field, skeleton, summary)
+    write_config(out / "skeleton_config.json", skeleton=config, field=str(args.field))
+    log.info("wrote %s", out)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

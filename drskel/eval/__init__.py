@@ -1,0 +1,1 @@
+"""Evaluation: distances and topology of skeletons, the exact 2D medial-axis reference, seeded degradations."""

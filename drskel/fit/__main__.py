@@ -1,0 +1,5 @@
+import sys
+
+from drskel.cli.fit import main
+
+sys.exit(main())

@@ -1,0 +1,5 @@
+import sys
+
+from drskel.cli.skeleton import main
+
+sys.exit(main())

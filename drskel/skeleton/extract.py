@@ -1,0 +1,280 @@
+"""From a field to its skeleton: surface samples -> candidates -> coverage selection -> skeletal mesh.
+
+:func:`extract_skeleton` chains the stages on any field of the :mod:`drskel.fields.analytic` protocol (a
+fitted :class:`~drskel.fields.neural.NeuralField` or an analytic SDF), in the field's frame;
+:func:`write_skeleton` writes the results in input coordinates.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+import time
+from pathlib import Path
+
+import numpy as np
+
+from drskel.config import SkeletonConfig, default_preset, skeleton_preset
+from drskel.errors import InputError
+from drskel.eval.metrics import betti_numbers
+from drskel.io.clouds import Normalization
+from drskel.io.files import (
+    write_json,
+    write_points_ply,
+    write_skeleton_obj,
+    write_skeleton_ply,
+)
+from drskel.skeleton.candidates import (
+    Candidates,
+    medial_candidates,
+    merge_candidates,
+    trace_candidates,
+    voronoi_pole_candidates,
+)
+from drskel.skeleton.meshing import (
+    SkeletalMesh,
+    closed_skeletal_mesh,
+    connect_components,
+    prune_corner_spurs,
+    skeletal_mesh,
+)
+from drskel.skeleton.samples import (
+    SurfaceSamples,
+    narrow_gap,
+    sample_surface,
+    unsupported,
+)
+from drskel.skeleton.selection import Selection, resolve_delta, select_cover
+
+log = logging.getLogger(__name__)
+
+
+@dataclasses.dataclass(frozen=True)
+class Skeleton:
+    """Every artefact of the extraction, in the field's frame.
+
+    Attributes
+    ----------
+    samples : SurfaceSamples
+        Uniform samples of the zero level set (M points with normals).
+    candidates : Candidates
+        Merged skeletal candidates (K points with radii).
+    selection : Selection
+        The minimal cover: indices into ``candidates``, MILP status, objective, bound, gap.
+    mesh : SkeletalMesh
+        The skeletal mesh: the selected balls (vertices, radii, edges, triangles) in the order
+        of ``selection.indices``, then the candidates added to join its pieces (``connect``),
+        less the end balls pruned from corners (``prune_angle``).
+    delta : float
+        The coverage dilation used.
+    bridged : numpy.ndarray, shape (M,), bool
+        Samples left out of the meshing: the gaps narrower than the ``closing`` whose bridging
+        changes the topology (all False when off).
+    timings : dict
+        Wall seconds per stage.
+    pruned : int
+        Balls removed from the skeleton's ends as corner spurs (``prune_angle``).
+    unsupported : int
+        Surface samples skipped as pieces of the zero level set away from the input
+        (``support_distance``); they are not in ``samples``.
+    """
+
+    samples: SurfaceSamples
+    candidates: Candidates
+    selection: Selection
+    mesh: SkeletalMesh
+    delta: float
+    bridged: np.ndarray
+    timings: dict
+    pruned: int = 0
+    unsupported: int = 0
+
+    @property
+    def betti(self) -> tuple[int, int]:
+        """(b0, b1) of the skeletal complex."""
+        return betti_numbers(len(self.mesh.vertices), self.mesh.edges, self.mesh.triangles)
+
+
+def _timed(timings: dict, name: str, function, *args, **kwargs):
+    """``function(*args, **kwargs)``, its wall seconds stored as ``timings[name]``."""
+    tic = time.perf_counter()
+    result = function(*args, **kwargs)
+    timings[name] = time.perf_counter() - tic
+    return result
+
+
+def extract_skeleton(sdf, config: SkeletonConfig | None = None, support=None) -> Skeleton:
+    """Run sampling, tracing, selection and meshing on ``sdf`` (frame: the box [-1, 1]^dim).
+
+    ``config`` defaults to the skeleton settings of the preset of the field's dimension
+    (:func:`drskel.config.default_preset`: ``glyph`` in 2D, ``fast`` in 3D). ``support``
+    (N, dim) are the input points in the field's frame: with ``config.support_distance``,
+    the pieces of the zero level set that none of them is near are skipped
+    (:func:`drskel.skeleton.samples.unsupported`); without it, every piece is skeletonised.
+    """
+    config = skeleton_preset(default_preset(sdf.dim)) if config is None else config
+    timings = {}
+
+    samples = _timed(
+        timings,
+        "sampling",
+        sample_surface,
+        sdf,
+        count=config.samples,
+        seed=config.seed,
+        repulsion=config.repulsion,
+        repulsion_iterations=config.repulsion_iterations,
+        neighbours=config.neighbours,
+    )
+    ghost = (_timed(timings, "support", unsupported, samples, support, config.support_distance)
+             if config.support_distance > 0 and support is not None else np.zeros(len(samples), dtype=bool))
+    if ghost.any():
+        log.info("support: %d of %d samples lie on pieces of the zero level set away from the input, skipped",
+                 np.count_nonzero(ghost), len(samples))
+        samples = samples.subset(~ghost)
+    traced = _timed(timings, "tracing", trace_candidates, sdf, samples, criterion=config.criterion, radius=config.radius)
+    candidates = _timed(timings, "merging", merge_candidates, traced, config.merge_radius)
+    if config.medial_angle > 0:  # after the merging, which leaves fewer balls to test and the same outcome
+        candidates = _timed(timings, "medial", medial_candidates, candidates, samples, coverage_delta(config, samples),
+                            config.medial_angle)
+    if len(candidates) == 0:
+        raise InputError(
+            "no skeletal candidate was found inside the shape: the field has no interior along the sample normals; "
+            "check that the fit converged (losses.csv) or try --criterion depth for an exact SDF"
+        )
+    bridged = (_timed(timings, "closing", narrow_gap, sdf, samples, config.closing) if config.closing > 0
+               else None)
+    skeleton = skeleton_from_candidates(samples, candidates, config, timings, bridged, sdf)
+    return dataclasses.replace(skeleton, unsupported=int(np.count_nonzero(ghost)))
+
+
+def coverage_delta(config: SkeletonConfig, samples: SurfaceSamples) -> float:
+    """The coverage dilation of ``config`` for ``samples``: ``delta``, or ``delta_fraction`` of their diagonal."""
+    diagonal = float(np.linalg.norm(samples.points.max(axis=0) - samples.points.min(axis=0)))
+    return resolve_delta(None if config.delta_fraction is not None else config.delta, config.delta_fraction, diagonal)
+
+
+def skeleton_from_candidates(
+    samples: SurfaceSamples, candidates: Candidates, config: SkeletonConfig = SkeletonConfig(), timings=None,
+    bridged: np.ndarray | None = None, sdf=None,
+) -> Skeleton:
+    """Coverage selection and skeletal mesh of given candidates: the stages after the tracing.
+
+    ``samples`` are the points to cover (field frame) and ``candidates`` the balls; ``timings``
+    (a dict of wall seconds per stage) is extended with ``selection`` and ``meshing``.
+    ``bridged`` (M,) bool marks the samples that may be left out of the meshing (they are
+    still covered; default none, see :func:`drskel.skeleton.samples.narrow_gap`); those of the gaps
+    that change the topology are (:func:`drskel.skeleton.meshing.closed_skeletal_mesh`), with
+    ``2 * config.closing`` as the gaps' link length. ``sdf``, the field (optional), tells
+    :func:`drskel.skeleton.meshing.connect_components` which candidates see each other inside the shape.
+    """
+    timings = {} if timings is None else timings
+    bridged = np.zeros(len(samples), dtype=bool) if bridged is None else np.asarray(bridged, dtype=bool)
+    if bridged.shape != (len(samples),):
+        raise InputError(f"bridged: expected one flag per sample, shape ({len(samples)},), got {bridged.shape}")
+
+    delta = coverage_delta(config, samples)
+    selection = _timed(
+        timings,
+        "selection",
+        select_cover,
+        samples.points,
+        candidates.points,
+        candidates.radius,
+        delta,
+        time_limit=config.time_limit,
+        mip_gap=config.mip_gap,
+    )
+    chosen = selection.indices
+    balls = candidates.points[chosen], candidates.radius[chosen]
+    if bridged.any():
+        # Both walls of a slot up to (2 - GAP_SLACK) * closing wide make one gap.
+        mesh, bridged = _timed(timings, "meshing", closed_skeletal_mesh, *balls, samples.points, delta, bridged,
+                               2 * config.closing)
+    else:
+        mesh = _timed(timings, "meshing", skeletal_mesh, *balls, samples.points, delta)
+    if config.connect:
+        mesh, _ = _timed(timings, "connecting", connect_components, mesh, candidates.points, candidates.radius, chosen,
+                         sdf, delta, config.closing)
+    pruned = 0
+    if config.prune_angle > 0:
+        mesh, pruned = _timed(timings, "pruning", prune_corner_spurs, mesh, samples.points, samples.normals, delta,
+                              config.prune_angle)
+    log.info(
+        "skeleton: %d samples (%d bridged), %d candidates, %d balls (%d pruned), %d edges, %d triangles (%.2f s)",
+        len(samples), np.count_nonzero(bridged), len(candidates), len(mesh.vertices), pruned, len(mesh.edges),
+        len(mesh.triangles), sum(timings.values()),
+    )
+    return Skeleton(samples, candidates, selection, mesh, delta, bridged, timings, pruned)
+
+
+def coverage_axis(points, normals, config: SkeletonConfig = SkeletonConfig()) -> Skeleton:
+    """The Coverage Axis baseline (Dou et al. 2022) on an oriented point set, no field.
+
+    Candidates are the inner Voronoi poles (:func:`drskel.skeleton.candidates.voronoi_pole_candidates`);
+    the points to cover are the input points themselves; the selection (same delta) and the
+    meshing are drskel's. ``samples`` of the result holds the input points (no projection,
+    no repulsion).
+    """
+    timings = {}
+    candidates = _timed(timings, "voronoi", voronoi_pole_candidates, points, normals)
+    points = np.asarray(points, np.float64)
+    samples = SurfaceSamples(
+        points=points, normals=np.asarray(normals, np.float64), residual=np.zeros(len(points)), dropped=0,
+        count=len(points), seed=config.seed, box=(-1.0, 1.0), newton_steps=0, tol=0.0, repulsion=False,
+        repulsion_iterations=0, neighbours=0, repulsion_step=0.0, repulsion_sigma=0.0,
+    )
+    return skeleton_from_candidates(samples, candidates, config, timings)
+
+
+def write_skeleton(out_dir: str | Path, skeleton: Skeleton, normalization: Normalization | None = None) -> dict:
+    """Write skeleton.ply/.obj, candidates.ply, surface_samples.ply and skeleton.json in input coordinates.
+
+    Returns the summary written to ``skeleton.json``.
+    """
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    to_points = normalization.from_unit if normalization is not None else np.asarray
+    to_length = normalization.length_from_unit if normalization is not None else np.asarray
+    mesh, candidates, samples = skeleton.mesh, skeleton.candidates, skeleton.samples
+    vertices, radii = to_points(mesh.vertices), to_length(mesh.radii)
+    write_skeleton_ply(out / "skeleton.ply", vertices, radii, mesh.edges, mesh.triangles)
+    write_skeleton_obj(out / "skeleton.obj", vertices, radii, mesh.edges, mesh.triangles)
+    write_points_ply(
+        out / "candidates.ply",
+        to_points(candidates.points),
+        radius=to_length(candidates.radius),
+        grad_norm=candidates.grad_norm,
+        source=candidates.source,
+    )
+    write_points_ply(out / "surface_samples.ply", to_points(samples.points), normals=samples.normals)
+    selection = skeleton.selection
+    b0, b1 = skeleton.betti
+    summary = {
+        "counts": {
+            "samples": len(samples),
+            "samples_dropped": samples.dropped,
+            "samples_bridged": int(np.count_nonzero(skeleton.bridged)),
+            "samples_unsupported": skeleton.unsupported,
+            "candidates": len(candidates),
+            "balls": len(mesh.vertices),
+            "balls_pruned": skeleton.pruned,
+            "edges": len(mesh.edges),
+            "triangles": len(mesh.triangles),
+            "uncovered_samples": len(selection.uncovered),
+        },
+        "betti": {"b0": b0, "b1": b1},
+        "delta": {"unit_box": skeleton.delta, "input_units": float(to_length(skeleton.delta))},
+        "selection": {
+            "solver": selection.solver,
+            "status": selection.status,
+            "objective": selection.objective,
+            "bound": selection.bound,
+            "gap": selection.gap,
+        },
+        "radius": candidates.radius_kind,
+        "criterion": candidates.criterion,
+        "timings_s": skeleton.timings,
+    }
+    write_json(out / "skeleton.json", summary)
+    return summary
