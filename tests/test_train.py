@@ -73,3 +73,34 @@ def test_relu_and_softplus_fits_run(torus):
     for activation in ("relu", "softplus"):
         result = fit_field(cloud, FitConfig(steps=2, activation=activation, tv=False, **SMALL))
         assert np.all(np.isfinite(result.field.params))
+
+
+# sha256 of the float64 weights after 20 steps of a small fit of the torus above (seed 0, LLVM backend),
+# recorded before the fit moved onto the neural core (drskel.nn): the move changed no bit. Per activation.
+# The digest depends on the CPU's vector width (Dr.Jit's kernels and GEMM blocking): recorded on an
+# AVX-512 x86-64 machine; elsewhere the test skips rather than compare another machine's rounding.
+RECORDED_WEIGHTS = {
+    "sine": "9c0103bd3326cc6fc96d5b594197f980374250d67dd9bb9218e91246c0e218c2",
+    "relu": "85339ff1edb1de6119cbf619f911e233ebc3fef7ee5cce50467e15988d2a1974",
+    "softplus": "92163fe9ec57602f160440d95858354ffef8332ab98bf8e9b31bd15399caed17",
+}
+
+
+def _avx512() -> bool:
+    try:
+        return " avx512f " in " " + open("/proc/cpuinfo").read().replace("\n", " ") + " "
+    except OSError:
+        return False
+
+
+@pytest.mark.parametrize("activation", sorted(RECORDED_WEIGHTS))
+def test_weights_are_bit_identical_to_the_recorded_digest(torus, activation, active_backend):
+    import hashlib
+
+    if active_backend.name != "llvm" or not _avx512():
+        pytest.skip("the digest was recorded on the LLVM backend of an AVX-512 CPU")
+    cloud, norm = torus
+    extra = dict(activation="relu", tv=False) if activation == "relu" else dict(activation=activation)
+    config = FitConfig(steps=20, batch_surface=1024, batch_box=1024, learning_points=256, **extra)
+    params = fit_field(cloud, config, norm).field.params
+    assert hashlib.sha256(params.tobytes()).hexdigest() == RECORDED_WEIGHTS[activation]

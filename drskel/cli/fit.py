@@ -11,7 +11,6 @@ from __future__ import annotations
 import argparse
 import logging
 import sys
-import time
 from pathlib import Path
 
 from drskel.config import (
@@ -29,33 +28,6 @@ from drskel.config import (
 )
 
 log = logging.getLogger("drskel.fit")
-
-
-class Progress:
-    """One status line on stderr: step, loss terms, ETA (a line per 10 % when stderr is not a terminal)."""
-
-    def __init__(self, total: int, stream=sys.stderr):
-        self.total, self.stream = total, stream
-        self.start = time.perf_counter()
-        self.tty = stream.isatty()
-        self.last_decile = -1
-
-    def __call__(self, step: int, row: dict) -> None:
-        done = step + 1
-        elapsed = time.perf_counter() - self.start
-        eta = elapsed / done * (self.total - done)
-        terms = " ".join(f"{k[:6]} {v:.2e}" for k, v in row.items() if k not in ("step", "lr") and v == v)
-        line = f"step {done}/{self.total} [{elapsed:5.1f}s, eta {eta:5.1f}s] {terms}"
-        if self.tty:
-            width = 24
-            filled = int(width * done / self.total)
-            self.stream.write(f"\r[{'#' * filled}{'.' * (width - filled)}] {line}\x1b[K")
-            if done == self.total:
-                self.stream.write("\n")
-        elif (decile := 10 * done // self.total) > self.last_decile:
-            self.last_decile = decile
-            self.stream.write(line + "\n")
-        self.stream.flush()
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -109,6 +81,7 @@ def main(argv: list[str] | None = None) -> int:
     from drskel.fit.train import Checkpoint
     from drskel.io.demo import torus_cloud
     from drskel.io.outlines import font_outline, glyph_label
+    from drskel.nn.loop import Progress
     from drskel.pipeline import load_input, pipeline
     from drskel.runtime.backend import BackendError
 

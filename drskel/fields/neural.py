@@ -1,22 +1,10 @@
-"""The neural field: a SIREN (or ReLU/SoftPlus MLP) signed-distance network in Dr.Jit.
+"""The neural field: a SIREN (or ReLU/SoftPlus MLP) signed-distance network, on the neural core.
 
-Dr.Jit 1.5 has no nested AD, so the derivatives the losses need are written out:
-
-* forward:  ``z_l = h_{l-1} A_l^T + b_l``, ``h_l = s(z_l)`` (``s(z) = sin(omega0 z)`` for a SIREN),
-  ``u = h_L a + c``;
-* reverse (``g = grad u``): ``gamma_L = s'(z_L) * a``, ``delta_{l-1} = gamma_l A_l``,
-  ``gamma_{l-1} = s'(z_{l-1}) * delta_{l-1}``, ``g = delta_0``;
-* tangent of both along ``v = g`` (``H g`` without forming the Hessian):
-  ``dz_l = dh_{l-1} A_l^T``, ``dh_l = s'(z_l) dz_l``, ``ds'_l = s''(z_l) dz_l``,
-  ``dgamma_l = ds'_l * delta_l + s'(z_l) * ddelta_l``, ``ddelta_{l-1} = dgamma_l A_l``, ``Hg = ddelta_0``.
-
-All of it is ordinary differentiable tensor arithmetic (``dr.matmul`` on ``TensorXf``), so a
-single ``dr.backward`` of any loss built from ``u``, ``g`` and ``Hg`` yields exact parameter
-gradients (checked against finite differences in float64 by the tests).
-
-Parameters live in one flat buffer (the optimiser's variable); :func:`unflatten` slices each
-parameter out of it exactly once per step, because Dr.Jit 1.5 silently drops gradient
-contributions when the same gather-of-gather is built twice.
+The network is a one-output :class:`~drskel.nn.spec.MLPSpec`; :func:`derivatives` is the fast path of the
+core's :class:`~drskel.nn.jets.Jet` that the SDF losses need: u, grad u (one reverse pass) and H grad u (the
+tangent of both passes along grad u), all differentiable in the parameters, so a single ``dr.backward`` of
+any loss built from them yields exact parameter gradients (checked against float64 finite differences by the
+tests). Parameters live in one flat buffer, sliced once per step (:func:`unflatten`).
 
 A trained field is a :class:`NeuralField`, which also implements the per-lane field protocol of
 :mod:`drskel.fields.analytic` (``eval_dr``) with cooperative vectors, so sampling and tracing run the
@@ -36,11 +24,14 @@ import numpy as np
 
 from drskel.errors import InputError
 from drskel.io.clouds import Normalization
+from drskel.nn import jets
+from drskel.nn.jets import Jet, Layers, activation
+from drskel.nn.spec import MLPSpec
+from drskel.nn.spec import init_params as nn_init_params
 from drskel.runtime import backend
 
 log = logging.getLogger(__name__)
 
-ACTIVATIONS = ("sine", "relu", "softplus")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -73,65 +64,34 @@ class FieldSpec:
     def __post_init__(self):
         if self.dim not in (2, 3):
             raise InputError(f"dim: expected 2 or 3, got {self.dim!r}")
-        if self.width < 1 or self.depth < 1:
-            raise InputError(f"width and depth: expected positive integers, got {self.width} x {self.depth}")
-        if self.activation not in ACTIVATIONS:
-            raise InputError(f"activation: expected one of {', '.join(ACTIVATIONS)}, got {self.activation!r}")
+        self.mlp  # validates width, depth and activation
+
+    @property
+    def mlp(self) -> MLPSpec:
+        """The network: dim -> 1."""
+        return MLPSpec(in_dim=self.dim, out_dim=1, width=self.width, depth=self.depth, activation=self.activation,
+                       omega0=self.omega0, softplus_beta=self.softplus_beta)
 
     def shapes(self) -> list[tuple[str, tuple[int, ...]]]:
         """Names and shapes of the parameters, in their order in the flat buffer."""
-        shapes = []
-        fan_in = self.dim
-        for layer in range(1, self.depth + 1):
-            shapes += [(f"A{layer}", (self.width, fan_in)), (f"b{layer}", (self.width,))]
-            fan_in = self.width
-        return shapes + [("a_out", (self.width,)), ("b_out", (1,))]
+        return self.mlp.shapes()
 
     @property
     def param_count(self) -> int:
-        return sum(int(np.prod(shape)) for _, shape in self.shapes())
+        return self.mlp.param_count
 
     def split(self, flat: np.ndarray) -> dict[str, np.ndarray]:
         """Flat numpy buffer -> named parameter arrays (views)."""
-        if flat.shape != (self.param_count,):
-            raise InputError(f"params: expected {self.param_count} values for {self}, got shape {flat.shape}")
-        out, offset = {}, 0
-        for name, shape in self.shapes():
-            size = int(np.prod(shape))
-            out[name] = flat[offset : offset + size].reshape(shape)
-            offset += size
-        return out
+        return self.mlp.split(flat)
 
     def join(self, named: dict[str, np.ndarray]) -> np.ndarray:
         """Named parameter arrays -> flat float64 buffer."""
-        return np.concatenate([np.asarray(named[name], np.float64).reshape(-1) for name, _ in self.shapes()])
-
-
-class Layers(NamedTuple):
-    """Per-step parameter tensors, each sliced once from the flat buffer."""
-
-    weights: list  # A_l, (width, fan_in)
-    biases: list  # b_l, (1, width)
-    out_weight: object  # a, (1, width)
-    out_bias: object  # c, (1, 1)
+        return self.mlp.join(named)
 
 
 def unflatten(spec: FieldSpec, flat) -> Layers:
     """Slice the flat Dr.Jit buffer into parameter tensors (one gather per parameter)."""
-    tensor = backend.current().tensor_type(double=isinstance(flat, backend.current().ad.Float64))
-    index = backend.current().ad.UInt32
-    pieces, offset = {}, 0
-    for name, shape in spec.shapes():
-        size = int(np.prod(shape))
-        # Vectors become (1, n) rows, broadcast by _BroadcastRows.
-        pieces[name] = tensor(dr.gather(type(flat), flat, dr.arange(index, offset, offset + size)), shape if len(shape) == 2 else (1, size))
-        offset += size
-    return Layers(
-        weights=[pieces[f"A{k}"] for k in range(1, spec.depth + 1)],
-        biases=[pieces[f"b{k}"] for k in range(1, spec.depth + 1)],
-        out_weight=pieces["a_out"],
-        out_bias=pieces["b_out"],
-    )
+    return jets.unflatten(spec.mlp, flat)
 
 
 class FieldValues(NamedTuple):
@@ -142,121 +102,17 @@ class FieldValues(NamedTuple):
     hess_grad: object
 
 
-def _activation(spec: FieldSpec, z, second: bool):
-    """s(z), s'(z) and (when ``second``) s''(z), elementwise."""
-    if spec.activation == "sine":
-        w = spec.omega0
-        sin, cos = dr.sincos(w * z)
-        return sin, w * cos, (-w * w) * sin if second else None
-    if spec.activation == "relu":
-        active = z > 0
-        one = dr.select(active, 1.0, 0.0)
-        return dr.select(active, z, 0.0), one, 0.0 * z if second else None
-    beta = spec.softplus_beta
-    # softplus(z) = max(z, 0) + log1p(exp(-|beta z|)) / beta, the overflow-free form
-    bz = beta * z
-    sig = 1.0 / (1.0 + dr.exp(-bz))
-    value = dr.maximum(z, 0.0) + dr.log(1.0 + dr.exp(-dr.abs(bz))) / beta
-    return value, sig, beta * sig * (1.0 - sig) if second else None
-
-
-class _BroadcastRows(dr.CustomOp):
-    """A (1, n) parameter row repeated ``count`` times, with a deterministic gradient.
-
-    Broadcasting by arithmetic is a gather whose gradient is an atomic scatter-add summed in a
-    thread-dependent order (the same seed would give different weights at 2 threads); here the
-    gradient is a column sum in a fixed order.
-    """
-
-    def eval(self, row, count):
-        width = row.shape[1]
-        index = dr.arange(dr.uint32_array_t(type(row.array)), count * width) % width
-        return type(row)(dr.gather(type(row.array), row.array, index), (count, width))
-
-    def forward(self):
-        self.set_grad_out(self.eval(self.grad_in("row"), self.grad_out().shape[0]))
-
-    def backward(self):
-        # The column sum as a (1, N) x (N, n) product: Dr.Jit's axis-0 reduction runs one
-        # sequential loop per column (~90 ms at N = 16k), its GEMM is tiled and parallel.
-        grad = self.grad_out()
-        self.set_grad_in("row", dr.matmul(dr.full(type(grad), 1.0, (1, grad.shape[0])), grad))
-
-    def name(self):
-        return "BroadcastRows"
-
-
-def _broadcast_rows(row, count: int):
-    return dr.custom(_BroadcastRows, row, count)
-
-
 def derivatives(spec: FieldSpec, layers: Layers, x, hess_grad: bool = False) -> FieldValues:
-    """u, grad u and optionally H grad u at points ``x`` (TensorXf of shape (N, dim)).
-
-    Everything stays differentiable with respect to ``layers`` (see the module docstring
-    for the recurrences).
-    """
-    count = x.shape[0]
-    h = x
-    slopes, curvatures = [], []
-    for A, b in zip(layers.weights, layers.biases):
-        h, slope, curvature = _activation(spec, dr.matmul(h, A, Bt=True) + _broadcast_rows(b, count), hess_grad)
-        slopes.append(slope)
-        curvatures.append(curvature)
-    # Broadcast once: it feeds the output, the reverse and the tangent pass, and a broadcast
-    # of a slice built twice loses gradients in Dr.Jit 1.5. A row sum is several times faster
-    # than Dr.Jit's GEMM with a single output column.
-    delta = _broadcast_rows(layers.out_weight, count)
-    u = dr.sum(h * delta, axis=1) + type(h)(_broadcast_rows(layers.out_bias, count).array, (count,))
-    deltas = []
-    for A, slope in zip(reversed(layers.weights), reversed(slopes)):
-        deltas.append(delta)
-        delta = dr.matmul(slope * delta, A)
-    grad = delta
-    deltas.reverse()
-    if not hess_grad:
-        return FieldValues(u, grad, None)
-
-    dh = grad
-    dslopes = []
-    for A, slope, curvature in zip(layers.weights, slopes, curvatures):
-        dz = dr.matmul(dh, A, Bt=True)
-        dh = slope * dz
-        dslopes.append(curvature * dz)
-    ddelta = None
-    for A, slope, dslope, delta in zip(reversed(layers.weights), reversed(slopes), reversed(dslopes), reversed(deltas)):
-        dgamma = dslope * delta if ddelta is None else dslope * delta + slope * ddelta
-        ddelta = dr.matmul(dgamma, A)
-    return FieldValues(u, grad, ddelta)
+    """u, grad u and optionally H grad u at points ``x`` (TensorXf of shape (N, dim)), differentiable in ``layers``."""
+    jet = Jet(spec.mlp, layers, x, second_order=hess_grad)
+    grad = jet.gradient()
+    return FieldValues(jet.value, grad, jet.hessian_vector(grad) if hess_grad else None)
 
 
 def init_params(spec: FieldSpec, seed: int = 0) -> np.ndarray:
-    """Random initial parameters (float64, flat).
-
-    Sine: the SIREN initialisation (Sitzmann et al. 2020): first layer U(-1/fan_in, 1/fan_in),
-    later ones U(-sqrt(6/fan_in)/omega0, +). ReLU/SoftPlus: the geometric initialisation of
-    Atzmon & Lipman (SAL, 2020), which starts at the SDF of a sphere of radius 0.5.
-    """
-    rng = np.random.default_rng(seed)
-    named = {}
-    fan_in = spec.dim
-    for layer in range(1, spec.depth + 1):
-        if spec.activation == "sine":
-            bound = 1.0 / fan_in if layer == 1 else np.sqrt(6.0 / fan_in) / spec.omega0
-            named[f"A{layer}"] = rng.uniform(-bound, bound, (spec.width, fan_in))
-            named[f"b{layer}"] = rng.uniform(-1.0, 1.0, spec.width) / np.sqrt(fan_in)
-        else:
-            named[f"A{layer}"] = rng.normal(0.0, np.sqrt(2.0 / spec.width), (spec.width, fan_in))
-            named[f"b{layer}"] = np.zeros(spec.width)
-        fan_in = spec.width
-    if spec.activation == "sine":
-        bound = np.sqrt(6.0 / spec.width) / spec.omega0
-        named["a_out"] = rng.uniform(-bound, bound, spec.width)
-        named["b_out"] = np.zeros(1)
-    else:
-        named["a_out"] = np.sqrt(np.pi) / np.sqrt(spec.width) + rng.normal(0.0, 1e-4, spec.width)
-        named["b_out"] = np.array([-0.5])
-    return spec.join(named)
+    """Random initial parameters (float64, flat): SIREN for sine, the geometric (SAL) one for ReLU/SoftPlus
+    (:func:`drskel.nn.spec.init_params`)."""
+    return nn_init_params(spec.mlp, seed)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -371,7 +227,7 @@ def _coop_eval(field: NeuralField, p):
     h = nn.CoopVec(*[p[k] for k in range(spec.dim)])
     slopes = []
     for A, b in zip(mats, biases):
-        value, slope, _ = zip(*[_activation(spec, z, False) for z in nn.matvec(A, h, b)])
+        value, slope, _ = zip(*[activation(spec.mlp, z, False) for z in nn.matvec(A, h, b)])
         h = nn.CoopVec(*value)
         slopes.append(slope)
     values = list(h)
