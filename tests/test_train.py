@@ -75,14 +75,19 @@ def test_relu_and_softplus_fits_run(torus):
         assert np.all(np.isfinite(result.field.params))
 
 
-# sha256 of the float64 weights after 20 steps of a small fit of the torus above (seed 0, LLVM backend),
-# recorded before the fit moved onto the neural core (drskel.nn): the move changed no bit. Per activation.
-# The digest depends on the CPU's vector width (Dr.Jit's kernels and GEMM blocking): recorded on an
-# AVX-512 x86-64 machine; elsewhere the test skips rather than compare another machine's rounding.
+# sha256 of the float64 weights after 20 steps of a small fit of the torus above (seed 0, LLVM backend), per
+# activation and GEMM. "drjit" (dr.matmul) was recorded before the fit moved onto the neural core (drskel.nn):
+# the move changed no bit. "blas" was recorded when the core's GEMMs moved to numpy's BLAS (drskel.nn.gemm), a
+# deliberate change of rounding (the FD tests and the PyTorch gradient cross-check stay green).
+# The digests depend on the CPU's vector width (Dr.Jit's kernels, GEMM kernels): recorded on an AVX-512 x86-64
+# machine; elsewhere the test skips rather than compare another machine's rounding.
 RECORDED_WEIGHTS = {
-    "sine": "9c0103bd3326cc6fc96d5b594197f980374250d67dd9bb9218e91246c0e218c2",
-    "relu": "85339ff1edb1de6119cbf619f911e233ebc3fef7ee5cce50467e15988d2a1974",
-    "softplus": "92163fe9ec57602f160440d95858354ffef8332ab98bf8e9b31bd15399caed17",
+    ("drjit", "sine"): "9c0103bd3326cc6fc96d5b594197f980374250d67dd9bb9218e91246c0e218c2",
+    ("drjit", "relu"): "85339ff1edb1de6119cbf619f911e233ebc3fef7ee5cce50467e15988d2a1974",
+    ("drjit", "softplus"): "92163fe9ec57602f160440d95858354ffef8332ab98bf8e9b31bd15399caed17",
+    ("blas", "sine"): "9c2f34838d1875766a0070a335158bfdf599764dbb83ab437064f351c60cbea2",
+    ("blas", "relu"): "58f99599b5c8cb76e841b86311a2b8fb4a8a8fef8c6d17091ecf3d88c9dddac2",
+    ("blas", "softplus"): "0b2776adec8d5e4692be11c985d1a998519bde6b922a1f442336c94173cd43f2",
 }
 
 
@@ -93,14 +98,20 @@ def _avx512() -> bool:
         return False
 
 
-@pytest.mark.parametrize("activation", sorted(RECORDED_WEIGHTS))
-def test_weights_are_bit_identical_to_the_recorded_digest(torus, activation, active_backend):
+@pytest.mark.parametrize("gemm,activation", sorted(RECORDED_WEIGHTS))
+def test_weights_are_bit_identical_to_the_recorded_digest(torus, gemm, activation, active_backend):
     import hashlib
 
+    from drskel.runtime import backend
+
     if active_backend.name != "llvm" or not _avx512():
-        pytest.skip("the digest was recorded on the LLVM backend of an AVX-512 CPU")
+        pytest.skip("the digests were recorded on the LLVM backend of an AVX-512 CPU")
     cloud, norm = torus
     extra = dict(activation="relu", tv=False) if activation == "relu" else dict(activation=activation)
     config = FitConfig(steps=20, batch_surface=1024, batch_box=1024, learning_points=256, **extra)
-    params = fit_field(cloud, config, norm).field.params
-    assert hashlib.sha256(params.tobytes()).hexdigest() == RECORDED_WEIGHTS[activation]
+    try:
+        backend.init(active_backend.name, active_backend.threads, gemm)
+        params = fit_field(cloud, config, norm).field.params
+    finally:
+        backend.init(active_backend.name, active_backend.threads, active_backend.gemm)
+    assert hashlib.sha256(params.tobytes()).hexdigest() == RECORDED_WEIGHTS[gemm, activation]

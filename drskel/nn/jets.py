@@ -31,6 +31,7 @@ from typing import NamedTuple
 import drjit as dr
 import numpy as np
 
+from drskel.nn import gemm
 from drskel.nn.spec import MLPSpec
 from drskel.runtime import backend
 
@@ -115,10 +116,7 @@ class BroadcastRows(dr.CustomOp):
         self.set_grad_out(self.eval(self.grad_in("row"), self.grad_out().shape[0]))
 
     def backward(self):
-        # The column sum as a (1, N) x (N, n) product: Dr.Jit's axis-0 reduction runs one
-        # sequential loop per column (~90 ms at N = 16k), its GEMM is tiled and parallel.
-        grad = self.grad_out()
-        self.set_grad_in("row", dr.matmul(dr.full(type(grad), 1.0, (1, grad.shape[0])), grad))
+        self.set_grad_in("row", gemm.column_sum(self.grad_out()))
 
     def name(self):
         return "BroadcastRows"
@@ -162,9 +160,9 @@ class Jet:
         h = x
         self.slopes, self.curvatures = [], []
         for layer, (A, b) in enumerate(zip(layers.weights, layers.biases)):
-            z = dr.matmul(h, A, Bt=True)
+            z = gemm.matmul(h, A, Bt=True)
             if layer == 0 and extra is not None:
-                z = z + dr.matmul(extra, self._extra_matrix())
+                z = z + gemm.matmul(extra, self._extra_matrix())
             h, slope, curvature = activation(spec, z + broadcast_rows(b, self.count), second_order)
             self.slopes.append(slope)
             self.curvatures.append(curvature)
@@ -197,7 +195,7 @@ class Jet:
             deltas = []
             for A, slope in zip(reversed(self.layers.weights), reversed(self.slopes)):
                 deltas.append(delta)
-                delta = dr.matmul(slope * delta, A)
+                delta = gemm.matmul(slope * delta, A)
             deltas.reverse()
             self._reverse[output] = (delta, deltas)
         return self._reverse[output]
@@ -222,14 +220,14 @@ class Jet:
         _, deltas = self._reverse_pass(output)
         dh, dslopes = v, []
         for A, slope, curvature in zip(self.layers.weights, self.slopes, self.curvatures):
-            dz = dr.matmul(dh, A, Bt=True)
+            dz = gemm.matmul(dh, A, Bt=True)
             dh = slope * dz
             dslopes.append(curvature * dz)
         ddelta = None
         for A, slope, dslope, delta in zip(reversed(self.layers.weights), reversed(self.slopes), reversed(dslopes),
                                            reversed(deltas)):
             dgamma = dslope * delta if ddelta is None else dslope * delta + slope * ddelta
-            ddelta = dr.matmul(dgamma, A)
+            ddelta = gemm.matmul(dgamma, A)
         return ddelta
 
     # ------------------------------------------------------------------ tangent (forward) passes
@@ -237,7 +235,7 @@ class Jet:
         """Tangent of every output along spatial ``direction`` (N, in_dim): a list of out_dim (N,) tensors."""
         dh = None
         for layer, (A, slope) in enumerate(zip(self.layers.weights, self.slopes)):
-            dh = slope * dr.matmul(direction if layer == 0 else dh, A, Bt=True)
+            dh = slope * gemm.matmul(direction if layer == 0 else dh, A, Bt=True)
         return [row_dot(dh, row) for row in self.out_rows]
 
     def jacobian(self) -> list[list]:

@@ -153,11 +153,15 @@ class Backend:
         Worker threads of the LLVM backend (the CPU still drives CUDA).
     libllvm : Path or None
         The LLVM library in use (LLVM backend only).
+    gemm : str
+        Who runs the neural core's matrix products (:mod:`drskel.nn.gemm`): ``"blas"`` (numpy's BLAS on
+        Dr.Jit's host memory, the LLVM default) or ``"drjit"`` (``dr.matmul``, the CUDA default).
     """
 
     name: str
     threads: int
     libllvm: Path | None
+    gemm: str = "drjit"
 
     @property
     def ad(self) -> ModuleType:
@@ -210,6 +214,7 @@ def aligned_copy(values, dtype):
     return out
 
 BACKENDS = ("auto", "llvm", "cuda")
+GEMMS = ("auto", "blas", "drjit")
 
 
 class BackendError(RuntimeError):
@@ -233,7 +238,18 @@ def _check_llvm(dr) -> Path:
     return choice.path if choice is not None else Path(os.environ.get("DRJIT_LIBLLVM_PATH", "libLLVM.so"))
 
 
-def init(backend: str = "auto", threads: int | None = None) -> Backend:
+_BLAS_LIMITS = None
+
+
+def _limit_blas_threads(threads: int) -> None:
+    """Give numpy's BLAS the backend's thread count (it would start one thread per core of its own)."""
+    global _BLAS_LIMITS
+    from threadpoolctl import threadpool_limits
+
+    _BLAS_LIMITS = threadpool_limits(limits=threads, user_api="blas")
+
+
+def init(backend: str = "auto", threads: int | None = None, gemm: str = "auto") -> Backend:
     """Select the Dr.Jit backend and thread count; returns the active :class:`Backend`.
 
     Parameters
@@ -241,7 +257,11 @@ def init(backend: str = "auto", threads: int | None = None) -> Backend:
     backend : {"auto", "llvm", "cuda"}
         ``auto`` takes CUDA when a GPU is usable, else LLVM.
     threads : int, optional
-        LLVM worker threads; default: all cores.
+        LLVM worker threads; default: all cores. numpy's BLAS gets the same count.
+    gemm : {"auto", "blas", "drjit"}
+        The neural core's GEMMs (:mod:`drskel.nn.gemm`). ``auto``, the documented rule: numpy's BLAS on LLVM
+        (Dr.Jit 1.5's CPU GEMM runs the step's shapes at a fraction of the machine's sgemm rate), Dr.Jit's
+        own on CUDA. The choice changes rounding, not results beyond it.
     """
     global _CURRENT
     if backend not in BACKENDS:
@@ -258,10 +278,17 @@ def init(backend: str = "auto", threads: int | None = None) -> Backend:
     if name == "cuda" and not dr.has_backend(dr.JitBackend.CUDA):
         raise BackendError("backend='cuda' was asked for but Dr.Jit finds no usable CUDA device; use --backend llvm.")
     libllvm = _check_llvm(dr) if name == "llvm" else None
+    if gemm not in GEMMS:
+        raise ValueError(f"gemm: expected one of {', '.join(GEMMS)}, got {gemm!r}")
     if threads is not None:
         dr.set_thread_count(threads)
-    _CURRENT = Backend(name=name, threads=dr.thread_count(), libllvm=libllvm)
-    log.info("Dr.Jit backend %s, %d threads%s", name, _CURRENT.threads, f", {libllvm}" if libllvm else "")
+    chosen = ("blas" if name == "llvm" else "drjit") if gemm == "auto" else gemm
+    if chosen == "blas":
+        if name != "llvm":
+            raise BackendError("gemm='blas' runs on host memory: it needs the LLVM backend; use gemm='drjit' on CUDA.")
+        _limit_blas_threads(dr.thread_count())
+    _CURRENT = Backend(name=name, threads=dr.thread_count(), libllvm=libllvm, gemm=chosen)
+    log.info("Dr.Jit backend %s, %d threads, GEMMs by %s%s", name, _CURRENT.threads, chosen, f", {libllvm}" if libllvm else "")
     return _CURRENT
 
 
