@@ -298,7 +298,7 @@ def to_dict(config) -> dict:
 
 def write_config(path: str | Path, **sections) -> None:
     """Write the resolved configuration (``config.json``) beside the outputs."""
-    from drskel.io.files import write_json
+    from drskel.io.atomic import write_json
 
     write_json(path, {name: to_dict(value) if dataclasses.is_dataclass(value) else value for name, value in sections.items()})
 

@@ -7,7 +7,8 @@ import numpy as np
 import pytest
 import trimesh
 
-from drskel.io import files as export
+from drskel.io import atomic, ply
+from drskel.io import skeleton_files as export
 from drskel.skeleton.selection import Selection
 
 SKEL7 = Path(__file__).resolve().parents[1] / ".." / "shared" / "data" / "skel7" / "skel7_groundtruth.obj"
@@ -86,10 +87,10 @@ def test_read_ply_rejects_mixed_polygons_and_other_files(tmp_path):
                     "property float z\nelement face 2\nproperty list uchar int vertex_indices\nend_header\n"
                     "0 0 0\n1 0 0\n0 1 0\n1 1 0\n3 0 1 2\n4 0 1 3 2\n")
     with pytest.raises(ValueError, match="list lengths vary"):
-        export.read_ply(path)
+        ply.read_ply(path)
     (tmp_path / "not.ply").write_text("hello")
     with pytest.raises(ValueError, match="not a PLY file"):
-        export.read_ply(tmp_path / "not.ply")
+        ply.read_ply(tmp_path / "not.ply")
     path = tmp_path / "points.ply"
     export.write_points_ply(path, np.zeros((2, 3)))
     with pytest.raises(ValueError, match="radius"):
@@ -104,11 +105,11 @@ def test_points_ply_with_properties(tmp_path):
     export.write_points_ply(path, points, radius=rng.uniform(size=50), grad_norm=np.ones(50, np.float32),
                             source=np.arange(50), inside=np.arange(50) % 2 == 0,
                             nx=normals[:, 0], ny=normals[:, 1], nz=normals[:, 2])
-    vertex = export.read_ply(path)["vertex"]
+    vertex = ply.read_ply(path)["vertex"]
     assert list(vertex) == ["x", "y", "z", "radius", "grad_norm", "source", "inside", "nx", "ny", "nz"]
     samples = tmp_path / "samples.ply"
     export.write_points_ply(samples, points, normals=normals[:, :2])
-    normals_2d = export.read_ply(samples)["vertex"]
+    normals_2d = ply.read_ply(samples)["vertex"]
     assert list(normals_2d) == ["x", "y", "z", "nx", "ny", "nz"]
     np.testing.assert_allclose(normals_2d["ny"], normals[:, 1], rtol=1e-6)
     np.testing.assert_array_equal(normals_2d["nz"], 0)
@@ -183,7 +184,7 @@ def test_write_json_converts_numpy_dataclasses_and_paths(tmp_path):
     payload = {"selection": selection, "count": np.int64(3), "ratio": np.float32(0.5), "ok": np.bool_(True),
                "matrix": np.eye(2), "where": tmp_path / "x.ply", "missing": float("nan")}
     path = tmp_path / "report.json"
-    export.write_json(path, payload)
+    atomic.write_json(path, payload)
     loaded = json.loads(path.read_text())
     assert loaded["selection"]["indices"] == [1, 4, 7] and loaded["selection"]["solver"] == "highs"
     assert loaded["count"] == 3 and loaded["ratio"] == 0.5 and loaded["ok"] is True
@@ -199,7 +200,7 @@ def leftovers(folder):
 def test_atomic_write_leaves_no_file_when_interrupted(tmp_path):
     path = tmp_path / "new.txt"
     with pytest.raises(RuntimeError, match="crash"):
-        with export.atomic_write(path) as handle:
+        with atomic.atomic_write(path) as handle:
             handle.write("half of the contents")
             raise RuntimeError("crash")
     assert not path.exists()
@@ -208,11 +209,11 @@ def test_atomic_write_leaves_no_file_when_interrupted(tmp_path):
 
 def test_atomic_write_keeps_the_old_file_when_a_writer_fails(tmp_path):
     path = tmp_path / "report.json"
-    export.write_json(path, {"version": 1})
+    atomic.write_json(path, {"version": 1})
     before = path.read_bytes()
     # json.dump writes the first keys, then fails on the unencodable value.
     with pytest.raises(TypeError, match="cannot encode a object"):
-        export.write_json(path, {"version": 2, "payload": list(range(1000)), "bad": object()})
+        atomic.write_json(path, {"version": 2, "payload": list(range(1000)), "bad": object()})
     assert path.read_bytes() == before
     assert leftovers(tmp_path) == []
 
@@ -220,14 +221,73 @@ def test_atomic_write_keeps_the_old_file_when_a_writer_fails(tmp_path):
 def test_atomic_write_replaces_and_sets_normal_permissions(tmp_path):
     path = tmp_path / "data.bin"
     path.write_bytes(b"old")
-    with export.atomic_write(path, "wb") as handle:
+    with atomic.atomic_write(path, "wb") as handle:
         handle.write(b"new")
     assert path.read_bytes() == b"new"
     umask = os.umask(0)
     os.umask(umask)
     assert path.stat().st_mode & 0o777 == 0o666 & ~umask
     with pytest.raises(FileNotFoundError, match="does not exist"):
-        export.write_json(tmp_path / "missing" / "x.json", {})
+        atomic.write_json(tmp_path / "missing" / "x.json", {})
     with pytest.raises(ValueError, match="mode"):
-        with export.atomic_write(path, "a"):
+        with atomic.atomic_write(path, "a"):
             pass
+
+
+def test_one_ply_reader_for_both_byte_orders_and_lists(tmp_path):
+    """drskel.io.ply reads what write_ply writes, and the same data big-endian, lists included."""
+    vertices, radii, edges, triangles = skeleton(3, np.random.default_rng(3))
+    little = tmp_path / "little.ply"
+    export.write_skeleton_ply(little, vertices, radii, edges, triangles)
+    data = little.read_bytes()
+    head, body = data.split(b"end_header\n")
+    header = ply.read_header(little, data)
+    converted = b""
+    offset = 0
+    for element in header.elements:
+        fields = [(p.name + "_n", "<" + p.count_kind) if p.is_list else (p.name, "<" + p.kind) for p in element.properties]
+        if element.name == "face":
+            fields.append(("vertex_indices", "<i4", (3,)))
+        dtype = np.dtype(fields)
+        block = np.frombuffer(body, dtype, element.count, offset)
+        offset += element.count * dtype.itemsize
+        converted += block.astype(dtype.newbyteorder(">")).tobytes()
+    big = tmp_path / "big.ply"
+    big.write_bytes(head.replace(b"binary_little_endian", b"binary_big_endian") + b"end_header\n" + converted)
+    for path in (little, big):
+        mesh = export.read_skeleton_ply(path)
+        np.testing.assert_allclose(mesh.vertices, vertices, rtol=1e-7, atol=1e-7)
+        np.testing.assert_array_equal(mesh.triangles, triangles)
+        np.testing.assert_array_equal(mesh.edges, edges)
+    # read_elements stops after the element asked for: a broken element after it is not read.
+    cut = tmp_path / "cut.ply"
+    cut.write_bytes(data[:-5])
+    assert set(ply.read_ply(cut, last="vertex")) == {"vertex"}
+    with pytest.raises(ValueError, match=r"cut\.ply: truncated, the header declares 2 faces of 13 bytes"):
+        ply.read_ply(cut)
+
+
+@pytest.mark.parametrize("text, message", [
+    ("ply\nformat ascii 1.0\nelement vertex 2\nproperty float x\nend_header\n1\n", "declares 2 vertices, 1 follow"),
+    ("ply\nformat ascii 1.0\nelement vertex 1\nproperty float x\nproperty float y\nend_header\n1\n",
+     "vertex lines must hold 2 numbers each"),
+    ("ply\nformat ascii 1.0\nelement vertex 1\nproperty float x\nend_header\nabc\n", "numbers only"),
+    ("ply\nformat binary 1.0\nelement vertex 1\nproperty float x\nend_header\n", "unreadable PLY header line"),
+    ("ply\nformat ascii 1.0\nelement vertex 1\nproperty float x\n", "no 'end_header'"),
+    ("ply\nelement vertex 1\nproperty float x\nend_header\n", "no 'format' line"),
+])
+def test_ply_reader_messages(tmp_path, text, message):
+    path = tmp_path / "bad.ply"
+    path.write_text(text)
+    with pytest.raises(ValueError, match=message):
+        ply.read_ply(path)
+
+
+def test_read_skeleton_obj_rejects_non_numbers(tmp_path):
+    path = tmp_path / "bad.obj"
+    path.write_text("v 0 0 zero 1\n")
+    with pytest.raises(ValueError, match=r"bad\.obj:1: expected 'v x y z r' with 4 numbers"):
+        export.read_skeleton_obj(path)
+    path.write_text("v 0 0 0 1\nl 1 one\n")
+    with pytest.raises(ValueError, match=r"bad\.obj:2: 'one' is not a vertex index"):
+        export.read_skeleton_obj(path)

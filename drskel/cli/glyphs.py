@@ -48,7 +48,7 @@ def main(argv: list[str] | None = None) -> int:
     from drskel.cli.fit import configs_from
     from drskel.config import FitConfig, OutlineConfig, overrides_from, start
     from drskel.errors import InputError
-    from drskel.io.files import write_json
+    from drskel.io.atomic import write_json
     from drskel.io.outlines import font_outline, glyph_label
     from drskel.pipeline import load_input, pipeline
     from drskel.runtime.backend import BackendError

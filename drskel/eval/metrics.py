@@ -225,7 +225,7 @@ def skeleton_distance(a, b, spacing: float) -> SkeletonDistance:
     a, b
         Objects with ``vertices`` (n, dim), ``edges`` (e, 2) and ``triangles`` (t, 3),
         e.g. :class:`drskel.skeleton.meshing.SkeletalMesh` (a ground truth read with
-        :func:`drskel.io.files.read_skeleton_obj` is one).
+        :func:`drskel.io.skeleton_files.read_skeleton_obj` is one).
     spacing : float
         Passed to :func:`sample_skeleton` for both.
 

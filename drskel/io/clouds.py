@@ -33,6 +33,7 @@ from typing import NamedTuple
 import numpy as np
 
 from drskel.errors import InputError
+from drskel.io import ply
 
 logger = logging.getLogger(__name__)
 
@@ -440,37 +441,22 @@ def _read_npz(path: Path, data: bytes) -> PointCloud:
 
 # ----------------------------------------------------------------------------- PLY
 
-_PLY_TYPES = {
-    "char": "i1", "int8": "i1", "uchar": "u1", "uint8": "u1",
-    "short": "i2", "int16": "i2", "ushort": "u2", "uint16": "u2",
-    "int": "i4", "int32": "i4", "uint": "u4", "uint32": "u4",
-    "float": "f4", "float32": "f4", "double": "f8", "float64": "f8",
-}
-# Format name -> "ascii" or the numpy byte-order character.
-_PLY_ENCODINGS = {"ascii": "ascii", "binary_little_endian": "<", "binary_big_endian": ">"}
 _PLY_NORMAL_NAMES = {axis: (f"n{axis}", f"normal_{axis}") for axis in "xyz"}
 
 
-class _PlyElement(NamedTuple):
-    name: str
-    count: int
-    properties: list  # (name, numpy type code), type None for a list property
-
-
 def _read_ply(path: Path, data: bytes):
-    encoding, elements, body_start = _parse_ply_header(path, data)
-    index = next((i for i, element in enumerate(elements) if element.name == "vertex"), None)
-    if index is None:
+    header = ply.read_header(path, data)
+    vertex = header.element("vertex")
+    if vertex is None:
         raise InputError(f"{path}: no 'vertex' element in the PLY header; expected vertices x y z nx ny nz")
-    vertex = elements[index]
-    names = [name for name, _ in vertex.properties]
+    names = [prop.name for prop in vertex.properties]
     axes = "xyz" if "z" in names else "xy"
     normal_names = [next((n for n in _PLY_NORMAL_NAMES[axis] if n in names), None) for axis in axes]
-    if any(element.name == "face" and element.count > 0 for element in elements):
+    if any(element.name == "face" and element.count > 0 for element in header.elements):
         if None not in normal_names:
             logger.info("%s has faces: sampling the mesh rather than using its vertex normals", path)
         return _read_with_trimesh(path, data, "ply")
-    if any(kind is None for _, kind in vertex.properties):
+    if any(prop.is_list for prop in vertex.properties):
         raise InputError(
             f"{path}: list properties in the vertex element are not supported; write scalar x y z nx ny nz"
         )
@@ -479,79 +465,10 @@ def _read_ply(path: Path, data: bytes):
         raise InputError(f"{path}: vertex element lacks {missing} (has {names}); expected x y z nx ny nz")
     if None in normal_names:
         raise InputError(f"{path}: PLY vertices have no normals (properties {names}); {_NEEDS_NORMALS}")
-    table = _read_ply_vertices(path, data[body_start:], encoding, elements[:index], vertex)
-    points = np.stack([table[axis] for axis in axes], axis=1)
-    normals = np.stack([table[name] for name in normal_names], axis=1)
+    table = ply.read_elements(path, data, header, last="vertex")["vertex"]
+    points = np.stack([table[axis] for axis in axes], axis=1).astype(np.float64)
+    normals = np.stack([table[name] for name in normal_names], axis=1).astype(np.float64)
     return PointCloud(points, normals, str(path))
-
-
-def _parse_ply_header(path: Path, data: bytes):
-    if not data.startswith(b"ply"):
-        raise InputError(f"{path}: not a PLY file (it does not start with 'ply'); check the extension")
-    end = data.find(b"end_header")
-    if end < 0:
-        raise InputError(f"{path}: PLY header has no 'end_header' line; the file is truncated or not PLY")
-    body_start = data.find(b"\n", end)
-    body_start = len(data) if body_start < 0 else body_start + 1
-    encoding, elements = None, []
-    for line in data[:end].decode("ascii", errors="replace").splitlines()[1:]:
-        words = line.split()
-        if not words or words[0] in ("comment", "obj_info"):
-            continue
-        try:
-            if words[0] == "format":
-                encoding = _PLY_ENCODINGS[words[1]]
-            elif words[0] == "element":
-                elements.append(_PlyElement(words[1], int(words[2]), []))
-            elif words[0] == "property" and words[1] == "list":
-                elements[-1].properties.append((words[4], None))
-            elif words[0] == "property":
-                elements[-1].properties.append((words[2], _PLY_TYPES[words[1]]))
-            else:
-                raise KeyError(words[0])
-        except (IndexError, KeyError, ValueError):
-            raise InputError(f"{path}: unreadable PLY header line {line!r}") from None
-    if encoding is None:
-        raise InputError(f"{path}: PLY header has no 'format' line")
-    return encoding, elements, body_start
-
-
-def _read_ply_vertices(path: Path, body: bytes, encoding: str, before: list, vertex: _PlyElement) -> dict:
-    """The vertex element's columns, {property name: (count,) float64}; ``before``: the elements preceding it."""
-    names = [name for name, _ in vertex.properties]
-    if encoding == "ascii":
-        lines = body.decode("ascii", errors="replace").splitlines()
-        skip = sum(element.count for element in before)
-        block = lines[skip: skip + vertex.count]
-        if len(block) < vertex.count:
-            raise InputError(
-                f"{path}: truncated, the header declares {vertex.count} vertices, {len(block)} follow"
-            )
-        try:
-            values = np.array([line.split() for line in block], dtype=np.float64)
-        except ValueError:  # ragged rows or non-numbers
-            values = None
-        if values is None or values.shape != (vertex.count, len(names)):
-            raise InputError(
-                f"{path}: vertex lines must hold {len(names)} numbers each ({' '.join(names)})"
-            )
-        return {name: values[:, k] for k, name in enumerate(names)}
-    if any(kind is None for element in before for _, kind in element.properties):
-        raise InputError(f"{path}: list elements before the vertices are not supported; put 'vertex' first")
-    offset = sum(element.count * _ply_dtype(element, encoding).itemsize for element in before)
-    dtype = _ply_dtype(vertex, encoding)
-    available = len(body) - offset
-    if available < vertex.count * dtype.itemsize:
-        raise InputError(
-            f"{path}: truncated, the header declares {vertex.count} vertices of {dtype.itemsize} bytes "
-            f"but only {max(available, 0)} bytes follow"
-        )
-    table = np.frombuffer(body, dtype=dtype, count=vertex.count, offset=offset)
-    return {name: table[name].astype(np.float64) for name in names}
-
-
-def _ply_dtype(element: _PlyElement, byte_order: str) -> np.dtype:
-    return np.dtype([(name, byte_order + kind) for name, kind in element.properties])
 
 
 # ----------------------------------------------------------------------------- meshes

@@ -17,9 +17,9 @@ import numpy as np
 from drskel.config import SkeletonConfig, default_preset, skeleton_preset
 from drskel.errors import InputError
 from drskel.eval.metrics import betti_numbers
+from drskel.io.atomic import write_json
 from drskel.io.clouds import Normalization
-from drskel.io.files import (
-    write_json,
+from drskel.io.skeleton_files import (
     write_points_ply,
     write_skeleton_obj,
     write_skeleton_ply,

@@ -48,7 +48,7 @@ class SkeletalMesh:
     edges : numpy.ndarray, shape (e, 2), int64
         Vertex index pairs (0-based). From :func:`skeletal_mesh`: each pair sorted
         ascending, rows sorted, the sides of every triangle included; read from a file
-        (:mod:`drskel.io.files`): as stored.
+        (:mod:`drskel.io.skeleton_files`): as stored.
     triangles : numpy.ndarray, shape (t, 3), int64
         Vertex index triples (0-based); sorted like ``edges`` from :func:`skeletal_mesh`.
     """

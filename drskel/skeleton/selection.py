@@ -9,9 +9,9 @@ greedy cover as baseline and as fallback.
 All coordinates are those of the samples and candidates (for a fitted field: the
 normalised box ``[-1, 1]^dim``); ``delta`` is in the same units. Works in 2D and 3D.
 
-The array validators :func:`as_points`, :func:`as_radii` and :func:`as_cells` live here
-because this is the first numpy stage; :mod:`drskel.skeleton.meshing`, :mod:`drskel.eval.metrics` and
-:mod:`drskel.io.files` reuse them.
+The array validators (:func:`~drskel.validate.as_points`, ``as_radii``, ``as_cells``) live in
+:mod:`drskel.validate`, shared with :mod:`drskel.skeleton.meshing`, :mod:`drskel.eval.metrics` and
+:mod:`drskel.io.skeleton_files`.
 """
 
 from __future__ import annotations
