@@ -28,6 +28,7 @@ from drskel.config import (
 )
 from drskel.errors import InputError
 from drskel.fit.train import COLUMNS, Checkpoint, FitResult, fit_field
+from drskel.io.atomic import atomic_write
 from drskel.io.clouds import (
     CLOUD_EXTENSIONS,
     MESH_EXTENSIONS,
@@ -36,7 +37,7 @@ from drskel.io.clouds import (
     load_point_cloud,
     normalize,
 )
-from drskel.io.files import atomic_write
+from drskel.io.images import write_png
 from drskel.io.outlines import (
     IMAGE_EXTENSIONS,
     PIXEL_FRAME,
@@ -56,7 +57,7 @@ from drskel.viz.figures import (
     render_skeleton,
 )
 from drskel.viz.figures2d import write_planar_skeleton
-from drskel.viz.render import SURFACE_VIEWS, write_png, write_surface_renders
+from drskel.viz.render import SURFACE_VIEWS, write_surface_renders
 from drskel.viz.slices import (
     default_slices,
     evaluate_slices,

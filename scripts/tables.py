@@ -234,8 +234,8 @@ def cached_fit(fields: Path | None, table: str, row: Row, unit_cloud, fit_config
 
 
 def _render(path: Path, field, skeleton, unit_cloud) -> None:
+    from drskel.io.images import write_png
     from drskel.viz.figures import render_skeleton
-    from drskel.viz.render import write_png
 
     bounds = tuple(map(tuple, (unit_cloud.points.min(axis=0), unit_cloud.points.max(axis=0))))
     write_png(path, render_skeleton(field, skeleton, (0.0, -1.0, 1.2), (320, 320), bounds))

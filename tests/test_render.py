@@ -8,9 +8,11 @@ import drjit as dr
 import numpy as np
 import pytest
 
+from drskel.errors import InputError
 from drskel.fields import analytic as sdf
 from drskel.fields import neural as field
 from drskel.fit import pretrained
+from drskel.io import images
 from drskel.viz import render
 
 SIZE = (64, 64)
@@ -97,16 +99,19 @@ def test_neural_sphere_has_the_analytic_silhouette(sphere_image):
     assert np.median(cosine) > 0.99
 
 
-def test_png_and_exr_written_through_mitsuba(tmp_path, sphere_image):
+def test_png_and_exr_read_back_in_mitsuba(tmp_path, sphere_image):
     mi = render._mitsuba()
-    render.write_png(tmp_path / "sphere.png", sphere_image.color)
-    render.write_exr(tmp_path / "sphere.exr", sphere_image.color)
+    images.write_png(tmp_path / "sphere.png", sphere_image.color)
+    images.write_exr(tmp_path / "sphere.exr", images.rgb_channels(sphere_image.color))
     png = np.asarray(mi.Bitmap(str(tmp_path / "sphere.png")))
     exr = np.asarray(mi.Bitmap(str(tmp_path / "sphere.exr")))
     assert png.shape == (SIZE[1], SIZE[0], 3) and png.dtype == np.uint8
+    # The sRGB encoding is Mitsuba's own (what write_bitmap wrote before), to a rounding step.
+    srgb = mi.Bitmap(sphere_image.color).convert(mi.Bitmap.PixelFormat.RGB, mi.Struct.Type.UInt8, True)
+    assert np.abs(png.astype(np.int64) - np.asarray(srgb)).max() <= 1
     np.testing.assert_array_equal(exr, sphere_image.color)
-    with pytest.raises(ValueError, match="path"):
-        render.write_png(tmp_path / "sphere.jpg", sphere_image.color)
+    with pytest.raises(InputError, match="path"):
+        images.write_png(tmp_path / "sphere.jpg", sphere_image.color)
 
 
 def test_settings_file_errors_name_the_file_and_key(tmp_path):

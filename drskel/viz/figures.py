@@ -2,8 +2,8 @@
 
 The renders use Mitsuba's standard shapes (``sphere``, ``cylinder``, a ``mi.Mesh``) and its
 ``direct`` integrator (constant environment plus a directional light fixed in the camera frame,
-emitters hidden so misses are transparent), with the camera of :func:`drskel.viz.render.frame_camera`
--- the same fov, origin, target and up as :func:`drskel.viz.render.render_layers` -- so a skeleton
+emitters hidden so misses are transparent), with the camera and sensor of
+:func:`drskel.viz.render.camera_sensor` -- the ones :func:`drskel.viz.render.render_layers` uses -- so a skeleton
 render lines up pixel for pixel with the fitted surface's. Everything is in the field's frame (the
 unit box of a fitted field).
 
@@ -24,7 +24,7 @@ from typing import Sequence
 import numpy as np
 
 from drskel.errors import InputError
-from drskel.io.files import atomic_write
+from drskel.io.images import linear_to_srgb, save_figure
 from drskel.runtime import backend
 from drskel.viz import render
 from drskel.viz.slices import GRAD_NORM_RANGE, import_pyplot
@@ -95,8 +95,7 @@ def plot_losses(path: str | Path, history: np.ndarray) -> Path:
     lines = lines + lr_lines + [plt.Line2D([], [], linestyle="none")] * len(off)
     axes.legend(lines, labels, loc="upper right", fontsize="small")
     path.parent.mkdir(parents=True, exist_ok=True)
-    with atomic_write(path, "wb") as handle:
-        figure.savefig(handle, format="png", dpi=100)
+    save_figure(path, figure, dpi=100)
     plt.close(figure)
     log.info("wrote %s", path)
     return path
@@ -108,16 +107,13 @@ def _diffuse(color) -> dict:
 
 
 def _render_shapes(shapes: dict, view_direction, size, spp: int, settings, bounds):
-    """Render Mitsuba ``shapes`` with the camera of :func:`render.frame_camera`.
+    """Render Mitsuba ``shapes`` with the camera and sensor of :func:`render.camera_sensor`.
 
     Returns (rgb, alpha, depth): (H, W, 3) premultiplied linear RGB (0 where nothing is hit),
     (H, W) hit fraction, (H, W) distance along the ray averaged over hitting samples (inf on a miss).
     """
-    width, height = (int(n) for n in size)
-    if width < 1 or height < 1 or spp < 1:
-        raise InputError(f"size and spp: expected positive integers, got size={size!r}, spp={spp!r}")
     mi = backend.set_mitsuba_variant()
-    camera = render.frame_camera(view_direction, settings, bounds, width / height)
+    camera, sensor = render.camera_sensor(mi, view_direction, settings, bounds, size, spp)
     scene = mi.load_dict(
         {
             "type": "scene",
@@ -127,24 +123,7 @@ def _render_shapes(shapes: dict, view_direction, size, spp: int, settings, bound
                 "direction": (-camera.to_world(settings.light_direction)).tolist(),
                 "irradiance": {"type": "rgb", "value": SUN_IRRADIANCE},
             },
-            "sensor": {
-                "type": "perspective",
-                "fov": settings.fov,
-                "fov_axis": "x",
-                "near_clip": 1e-3,
-                "far_clip": 2.0 * camera.distance + 4.0,
-                "to_world": mi.ScalarTransform4f().look_at(
-                    origin=camera.origin.tolist(), target=camera.target.tolist(), up=camera.up.tolist()
-                ),
-                "film": {
-                    "type": "hdrfilm",
-                    "width": width,
-                    "height": height,
-                    "pixel_format": "rgba",
-                    "rfilter": {"type": "box"},
-                },
-                "sampler": {"type": "independent", "sample_count": spp, "seed": settings.seed},
-            },
+            "sensor": sensor,
             **shapes,
         }
     )
@@ -325,12 +304,6 @@ def render_points(
     return _over_background(rgb, alpha, settings).astype(np.float32)
 
 
-def _display(image: np.ndarray) -> np.ndarray:
-    """Linear RGB -> sRGB in [0, 1] for matplotlib."""
-    linear = np.clip(np.asarray(image, np.float64), 0.0, 1.0)
-    return np.where(linear <= 0.0031308, 12.92 * linear, 1.055 * linear ** (1.0 / 2.4) - 0.055)
-
-
 def comparison_sheet(
     path: str | Path,
     input_image: np.ndarray,
@@ -375,12 +348,11 @@ def comparison_sheet(
             shown = axes.imshow(image, cmap="viridis", vmin=GRAD_NORM_RANGE[0], vmax=GRAD_NORM_RANGE[1])
             figure.colorbar(shown, ax=axes, fraction=0.046)
         else:
-            axes.imshow(_display(image))
+            axes.imshow(linear_to_srgb(image))
         axes.set_title(title, fontsize=16)
         axes.set_axis_off()
     path.parent.mkdir(parents=True, exist_ok=True)
-    with atomic_write(path, "wb") as handle:
-        figure.savefig(handle, format="png", dpi=dpi)
+    save_figure(path, figure, dpi=dpi)
     plt.close(figure)
     log.info("wrote %s", path)
     return path

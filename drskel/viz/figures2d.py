@@ -17,7 +17,8 @@ from typing import Sequence
 import numpy as np
 
 from drskel.errors import InputError
-from drskel.io.files import atomic_write, write_json
+from drskel.io.atomic import atomic_write, write_json
+from drskel.io.images import write_png
 from drskel.io.outlines import PIXEL_FRAME, Outline
 from drskel.skeleton.meshing import SkeletalMesh
 
@@ -175,17 +176,6 @@ def overlay_image(ink: np.ndarray, mesh: SkeletalMesh) -> np.ndarray:
     return np.asarray(picture.convert("RGB").resize((width, height), Image.Resampling.LANCZOS))
 
 
-def write_srgb_png(path, image: np.ndarray) -> Path:
-    """Write an (H, W, 3) uint8 sRGB array as a PNG, atomically."""
-    from PIL import Image
-
-    path = Path(path)
-    with atomic_write(path, "wb") as handle:
-        Image.fromarray(_rgb(image, "image")).save(handle, format="PNG")
-    log.info("wrote %s", path)
-    return path
-
-
 def contact_sheet(path, tiles: Sequence[tuple[np.ndarray, str]], columns: int = 6, tile: int = 192) -> Path:
     """Write a PNG grid of images with a caption under each.
 
@@ -224,9 +214,7 @@ def contact_sheet(path, tiles: Sequence[tuple[np.ndarray, str]], columns: int = 
         sheet.paste(picture, (left + (tile - picture.width) // 2, top + (tile - picture.height) // 2))
         for line_index, line in enumerate(caption.splitlines()[:2]):
             draw.text((left + 4, top + tile + 2 + line_index * caption_height // 2), line, fill=(0, 0, 0), font=font)
-    path = Path(path)
-    with atomic_write(path, "wb") as handle:
-        sheet.save(handle, format="PNG")
+    path = write_png(path, np.asarray(sheet))
     log.info("wrote %s (%d tiles)", path, len(tiles))
     return path
 
@@ -245,7 +233,8 @@ def write_planar_skeleton(
     if outline is not None:
         skeleton_svg(out / "skeleton.svg", outline, mesh)
     if ink is not None:
-        write_srgb_png(out / "overlay.png", overlay_image(ink, mesh))
+        write_png(out / "overlay.png", overlay_image(ink, mesh))
+        log.info("wrote %s", out / "overlay.png")
     graph = {
         "vertices": mesh.vertices.tolist(),
         "radii": mesh.radii.tolist(),

@@ -30,6 +30,7 @@ import drjit as dr
 import numpy as np
 
 from drskel.errors import InputError
+from drskel.io.images import rgb_channels, write_exr, write_png
 from drskel.runtime import backend
 
 log = logging.getLogger(__name__)
@@ -317,6 +318,38 @@ def frame_camera(
     return Camera(origin=center + back * settings.margin * radius / math.sin(half), target=center, up=up, fov=settings.fov)
 
 
+def camera_sensor(mi, view_direction: Sequence[float], settings: RenderSettings, bounds, size: tuple[int, int], spp: int):
+    """The camera of :func:`frame_camera` and the Mitsuba ``perspective`` sensor that looks through it.
+
+    One helper for every render (the sphere-traced field here, Mitsuba's shapes in
+    :mod:`drskel.viz.figures`), so that their pixels line up.
+
+    Returns
+    -------
+    (Camera, dict)
+        The camera and the sensor's ``mi.load_dict`` entry: horizontal ``settings.fov``, an RGBA
+        ``hdrfilm`` of ``size`` = (width, height) with a box filter, an ``independent`` sampler of
+        ``spp`` samples seeded with ``settings.seed``.
+    """
+    width, height = (int(n) for n in size)
+    if width < 1 or height < 1 or spp < 1:
+        raise InputError(f"size and spp: expected positive integers, got size={size!r}, spp={spp!r}")
+    camera = frame_camera(view_direction, settings, bounds, width / height)
+    sensor = {
+        "type": "perspective",
+        "fov": settings.fov,
+        "fov_axis": "x",
+        "near_clip": 1e-3,
+        "far_clip": 2.0 * camera.distance + 4.0,
+        "to_world": mi.ScalarTransform4f().look_at(
+            origin=camera.origin.tolist(), target=camera.target.tolist(), up=camera.up.tolist()
+        ),
+        "film": {"type": "hdrfilm", "width": width, "height": height, "pixel_format": "rgba", "rfilter": {"type": "box"}},
+        "sampler": {"type": "independent", "sample_count": spp, "seed": settings.seed},
+    }
+    return camera, sensor
+
+
 def render_layers(
     field,
     view_direction: Sequence[float] = (1.0, 0.8, 0.6),
@@ -344,35 +377,10 @@ def render_layers(
     """
     if getattr(field, "dim", None) != 3:
         raise InputError(f"field: expected a 3D field, got dim={getattr(field, 'dim', None)!r}")
-    width, height = (int(n) for n in size)
-    if width < 1 or height < 1 or spp < 1:
-        raise InputError(f"size and spp: expected positive integers, got size={size!r}, spp={spp!r}")
     settings = load_settings() if settings is None else settings
     mi = _mitsuba()
-    camera = frame_camera(view_direction, settings, bounds, width / height)
-    scene = mi.load_dict(
-        {
-            "type": "scene",
-            "sensor": {
-                "type": "perspective",
-                "fov": settings.fov,
-                "fov_axis": "x",
-                "near_clip": 1e-3,
-                "far_clip": 2.0 * camera.distance + 4.0,
-                "to_world": mi.ScalarTransform4f().look_at(
-                    origin=camera.origin.tolist(), target=camera.target.tolist(), up=camera.up.tolist()
-                ),
-                "film": {
-                    "type": "hdrfilm",
-                    "width": width,
-                    "height": height,
-                    "pixel_format": "rgba",
-                    "rfilter": {"type": "box"},
-                },
-                "sampler": {"type": "independent", "sample_count": spp, "seed": settings.seed},
-            },
-        }
-    )
+    camera, sensor = camera_sensor(mi, view_direction, settings, bounds, size, spp)
+    scene = mi.load_dict({"type": "scene", "sensor": sensor})
     key = f"render-{id(field)}"
     FIELDS[key] = field
     try:
@@ -393,7 +401,8 @@ def render_layers(
     finally:
         del FIELDS[key]
     channels = mi.render(scene, integrator=integrator, seed=settings.seed).numpy()
-    log.info("rendered %dx%d, %d spp, field %s", width, height, spp, type(field).__name__)
+    film = sensor["film"]
+    log.info("rendered %dx%d, %d spp, field %s", film["width"], film["height"], spp, type(field).__name__)
     return SDFImage(
         color=np.ascontiguousarray(channels[..., :3], np.float32),
         alpha=np.ascontiguousarray(channels[..., 3], np.float32),
@@ -414,28 +423,6 @@ def render_sdf(
     return render_layers(field, view_direction, size, spp, settings, bounds).color
 
 
-def _write(path: str | Path, image: np.ndarray, suffix: str) -> None:
-    path = Path(path)
-    if path.suffix.lower() != suffix:
-        raise InputError(f"path: expected a {suffix} file name, got {path}")
-    image = np.asarray(image, np.float32)
-    if image.ndim != 3 or image.shape[2] not in (3, 4):
-        raise InputError(f"image: expected an (H, W, 3) or (H, W, 4) array, got shape {image.shape}")
-    mi = _mitsuba()
-    # PNG: Mitsuba converts linear float to 8-bit sRGB; EXR keeps the raw float radiance.
-    mi.util.write_bitmap(str(path), np.ascontiguousarray(image), write_async=False)
-
-
-def write_png(path: str | Path, image: np.ndarray) -> None:
-    """Write a linear (H, W, 3|4) float image as an 8-bit sRGB PNG (through Mitsuba's Bitmap)."""
-    _write(path, image, ".png")
-
-
-def write_exr(path: str | Path, image: np.ndarray) -> None:
-    """Write a linear (H, W, 3|4) float image as an OpenEXR file, values unchanged."""
-    _write(path, image, ".exr")
-
-
 #: The three views of every run's surface renders: oblique, side, top (directions towards the camera).
 SURFACE_VIEWS = ((1.0, 0.8, 0.6), (0.0, -1.0, 0.25), (0.0, 0.0, 1.0))
 
@@ -452,7 +439,7 @@ def write_surface_renders(folder: str | Path, field, bounds, size: tuple[int, in
     for k, view in enumerate(SURFACE_VIEWS, start=1):
         image = render_sdf(field, view_direction=view, size=size, bounds=bounds)
         write_png(folder / f"surface_{k}.png", image)
-        write_exr(folder / f"surface_{k}.exr", image)
+        write_exr(folder / f"surface_{k}.exr", rgb_channels(image))
         images.append(image)
     log.info("wrote %d surface renders to %s", len(SURFACE_VIEWS), folder)
     return images

@@ -39,7 +39,7 @@ import numpy as np
 
 from drskel.errors import InputError
 from drskel.fields.neural import NeuralField
-from drskel.io.files import atomic_write
+from drskel.io import images
 
 log = logging.getLogger(__name__)
 
@@ -319,7 +319,7 @@ def _unique_names(stack: SliceStack) -> list[str]:
 def write_exr(folder, stack: SliceStack) -> list[Path]:
     """Write one EXR per slice, ``<folder>/<axis>_<position>.exr``, channels u, grad_norm, tv.
 
-    Each file is written atomically (temporary file in the same folder, then ``os.replace``).
+    Each file is written atomically by :func:`drskel.io.images.write_exr`.
 
     Parameters
     ----------
@@ -332,16 +332,12 @@ def write_exr(folder, stack: SliceStack) -> list[Path]:
     list of pathlib.Path
         The files written, in the order of ``stack.images``.
     """
-    import OpenEXR
-
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
     paths = []
     for image, name in zip(stack.images, _unique_names(stack)):
         column_min, column_max, row_min, row_max = image.extent
         header = {
-            "compression": OpenEXR.ZIP_COMPRESSION,
-            "type": OpenEXR.scanlineimage,
             "slice_axis": image.spec.axis,
             "slice_position": float(image.spec.position),
             "column_axis": image.column_axis,
@@ -351,11 +347,8 @@ def write_exr(folder, stack: SliceStack) -> list[Path]:
             "row_min": row_min,
             "row_max": row_max,
         }
-        channels = {channel: np.ascontiguousarray(getattr(image, channel), dtype=np.float32) for channel in CHANNELS}
-        path = folder / f"{name}.exr"
-        with atomic_write(path, "wb") as handle:
-            OpenEXR.File(header, channels).write(handle)
-        paths.append(path)
+        channels = {channel: getattr(image, channel) for channel in CHANNELS}
+        paths.append(images.write_exr(folder / f"{name}.exr", channels, header))
     log.info("wrote %d slice EXRs to %s", len(paths), folder)
     return paths
 
@@ -418,10 +411,7 @@ def write_previews(folder, stack: SliceStack, dpi: int = 100) -> list[Path]:
         if np.nanmin(image.u) < 0 < np.nanmax(image.u):
             u_axes.contour(image.u, levels=[0.0], colors="black", linewidths=1.0, **frame)
         figure.suptitle(f"{image.spec.axis} = {image.spec.position:.6g}")
-        path = folder / f"{name}.png"
-        with atomic_write(path, "wb") as handle:
-            figure.savefig(handle, format="png", dpi=dpi)
+        paths.append(images.save_figure(folder / f"{name}.png", figure, dpi=dpi))
         plt.close(figure)
-        paths.append(path)
     log.info("wrote %d slice previews to %s", len(paths), folder)
     return paths
