@@ -2,8 +2,8 @@
 
 INPUT is a point cloud, a mesh or (2D) an image; ``--glyph g --font FONT.ttf`` takes a glyph's
 exact outline instead. Without either it runs the built-in demo: an analytic torus point cloud
-(10 000 points). Exit codes: 0 done, 2 bad input or arguments, 130 interrupted (a resumable
-checkpoint is written).
+(10 000 points). Exit codes: 0 done, 1 a bug (traceback), 2 bad input or arguments or a diverged fit,
+130 interrupted (a resumable checkpoint is written).
 """
 
 from __future__ import annotations
@@ -131,7 +131,7 @@ def main(argv: list[str] | None = None) -> int:
         log.info("preset %s, %dD input %s", chosen, shape.cloud.dim, shape.cloud.source)
         result = pipeline(shape, config, skeleton_config, out, fit_only=args.fit_only, slices=args.slices, render=args.render,
                           callback=Progress(config.steps), resume=resume, outline_config=outline_config)
-    except (InputError, ValueError, FloatingPointError, BackendError) as error:
+    except (InputError, FloatingPointError, BackendError) as error:  # bad input, a diverged fit, no backend
         parser.exit(2, f"{parser.prog}: error: {error}\n")
     if result.fit.checkpoint is not None:
         given = args.input or ("" if args.glyph is None else f"--glyph {args.glyph!r} --font {args.font}")

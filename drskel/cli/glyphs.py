@@ -4,7 +4,7 @@ Each character's exact outline (:func:`drskel.io.outlines.font_outline`) runs th
 :func:`drskel.pipeline.pipeline` into ``DIR/<label>/`` (the outputs of ``python -m drskel.fit``,
 label e.g. ``U0067_g``); then ``DIR/sheet.png`` shows every overlay with its counts and
 ``DIR/glyphs.json`` lists them. Every character is checked against the font before any fit.
-Exit codes: 0 done, 1 some glyph failed (listed in glyphs.json), 2 bad arguments or font.
+Exit codes: 0 done, 1 some glyph failed (listed in glyphs.json) or a bug (traceback), 2 bad arguments or font.
 """
 
 from __future__ import annotations
@@ -66,7 +66,7 @@ def main(argv: list[str] | None = None) -> int:
         shapes = [load_input(outline, outline_config, loading.mesh_samples, loading.seed) for outline in outlines]
         chosen, fit_config, skeleton_config = configs_from(args, 2)
         start(args)
-    except (InputError, ValueError, BackendError) as error:
+    except (InputError, BackendError) as error:
         parser.exit(2, f"{parser.prog}: error: {error}\n")
     out = args.out if args.out is not None else Path("out") / f"{args.font.stem}_glyphs"
     out.mkdir(parents=True, exist_ok=True)
@@ -81,7 +81,7 @@ def main(argv: list[str] | None = None) -> int:
         try:
             result = pipeline(shape, fit_config, skeleton_config, out / label, slices=args.slices, render=args.render,
                               outline_config=outline_config)
-        except (ValueError, FloatingPointError) as error:
+        except (InputError, FloatingPointError) as error:  # this glyph's input, or its fit diverged
             failed += 1
             log.error("%s (%r) failed: %s", label, char, error)
             rows.append({**row, "error": str(error)})

@@ -1,5 +1,5 @@
 """Command line: ``python -m drskel.skeleton FIELD.npz --out DIR``, the skeleton of a field written by
-``python -m drskel.fit``. Exit codes: 0 done, 2 bad input or arguments."""
+``python -m drskel.fit``. Exit codes: 0 done, 1 a bug (traceback), 2 bad input or arguments."""
 
 from __future__ import annotations
 
@@ -19,6 +19,7 @@ from drskel.config import (
     start,
     write_config,
 )
+from drskel.errors import InputError
 from drskel.io.outlines import Outline, field_outline
 from drskel.runtime.backend import BackendError
 from drskel.skeleton.extract import Skeleton, extract_skeleton, write_skeleton
@@ -67,7 +68,7 @@ def main(argv: list[str] | None = None) -> int:
         field = load_field(args.field)
         config = skeleton_preset(args.preset if args.preset is not None else default_preset(field.dim), **overrides)
         skeleton = extract_skeleton(field, config)
-    except (ValueError, BackendError) as error:
+    except (InputError, BackendError) as error:
         parser.exit(2, f"{parser.prog}: error: {error}\n")
     out = args.out if args.out is not None else args.field.parent
     summary = write_skeleton(out, skeleton, field.normalization)
