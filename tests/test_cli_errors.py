@@ -30,19 +30,16 @@ def test_a_bug_in_a_fit_stage_is_not_bad_input(tmp_path, monkeypatch, bug):
         fit_cli.main(["--out", str(tmp_path / "never")])
 
 
-def test_bad_input_in_a_fit_stage_exits_2(tmp_path, monkeypatch, capsys):
-    monkeypatch.setattr(PIPELINE, "load_input", failing(InputError("shape.xyz: bad input")))
-    with pytest.raises(SystemExit) as exit_:
-        fit_cli.main(["--out", str(tmp_path / "never")])
-    assert exit_.value.code == 2 and "shape.xyz: bad input" in capsys.readouterr().err
-
-
-def test_a_diverged_fit_exits_2(tmp_path, monkeypatch, capsys):
+@pytest.mark.parametrize("stage, error", [
+    ("load_input", InputError("shape.xyz: bad input")),
+    ("pipeline", FloatingPointError("the eikonal term is NaN")),  # a diverged fit
+])
+def test_bad_input_and_a_diverged_fit_exit_2(tmp_path, monkeypatch, capsys, stage, error):
     monkeypatch.setattr(fit_cli, "start", lambda args: None)
-    monkeypatch.setattr(PIPELINE, "pipeline", failing(FloatingPointError("the eikonal term is NaN")))
+    monkeypatch.setattr(PIPELINE, stage, failing(error))
     with pytest.raises(SystemExit) as exit_:
         fit_cli.main(["--out", str(tmp_path / "never")])
-    assert exit_.value.code == 2 and "eikonal term is NaN" in capsys.readouterr().err
+    assert exit_.value.code == 2 and str(error) in capsys.readouterr().err
 
 
 def test_skeleton_command_bad_field_file_exits_2_and_a_bug_does_not(tmp_path, monkeypatch, capsys):

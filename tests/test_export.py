@@ -158,13 +158,16 @@ def test_read_skeleton_obj_handles_obj_variants(tmp_path):
     np.testing.assert_array_equal(mesh.triangles, [[0, 1, 2], [0, 2, 3]])
 
 
-def test_read_skeleton_obj_reports_bad_lines(tmp_path):
+@pytest.mark.parametrize("text, message", [
+    ("v 0 0 0\n", r"bad\.obj:1: expected 'v x y z r'"),
+    ("v 0 0 0 1\nl 1 5\n", r"bad\.obj:2: vertex index 5"),
+    ("v 0 0 zero 1\n", r"bad\.obj:1: expected 'v x y z r' with 4 numbers"),
+    ("v 0 0 0 1\nl 1 one\n", r"bad\.obj:2: 'one' is not a vertex index"),
+])
+def test_read_skeleton_obj_reports_bad_lines(tmp_path, text, message):
     path = tmp_path / "bad.obj"
-    path.write_text("v 0 0 0\n")
-    with pytest.raises(ValueError, match=r"bad\.obj:1: expected 'v x y z r'"):
-        export.read_skeleton_obj(path)
-    path.write_text("v 0 0 0 1\nl 1 5\n")
-    with pytest.raises(ValueError, match=r"bad\.obj:2: vertex index 5"):
+    path.write_text(text)
+    with pytest.raises(ValueError, match=message):
         export.read_skeleton_obj(path)
 
 
@@ -282,12 +285,3 @@ def test_ply_reader_messages(tmp_path, text, message):
     with pytest.raises(ValueError, match=message):
         ply.read_ply(path)
 
-
-def test_read_skeleton_obj_rejects_non_numbers(tmp_path):
-    path = tmp_path / "bad.obj"
-    path.write_text("v 0 0 zero 1\n")
-    with pytest.raises(ValueError, match=r"bad\.obj:1: expected 'v x y z r' with 4 numbers"):
-        export.read_skeleton_obj(path)
-    path.write_text("v 0 0 0 1\nl 1 one\n")
-    with pytest.raises(ValueError, match=r"bad\.obj:2: 'one' is not a vertex index"):
-        export.read_skeleton_obj(path)

@@ -127,16 +127,7 @@ def read_skeleton_ply(path) -> SkeletalMesh:
 # ---------------------------------------------------------------------------- OBJ
 
 def write_skeleton_obj(path, vertices, radii, edges, triangles) -> None:
-    """Write a skeleton as OBJ: ``v x y z r``, ``l i j``, ``f i j k`` (1-based).
-
-    Parameters
-    ----------
-    path : str or os.PathLike
-    vertices : array_like, shape (n, dim), dim 2 (written with z = 0) or 3
-    radii : array_like, shape (n,)
-    edges : array_like, shape (e, 2), int, 0-based
-    triangles : array_like, shape (t, 3), int, 0-based
-    """
+    """Write a skeleton as OBJ: ``v x y z r``, ``l i j``, ``f i j k`` (1-based); parameters as :func:`write_skeleton_ply`."""
     vertices, radii, edges, triangles = _checked_skeleton(vertices, radii, edges, triangles)
     xyz = np.column_stack(_xyz_columns(vertices)).tolist()
     with atomic_write(path, "w") as handle:
