@@ -7,7 +7,10 @@ Public API (loaded on first use, so that ``import drskel`` starts nothing)::
     drskel.font_outline, drskel.outline_cloud      # ... and glyphs, to an oriented 2D cloud
     drskel.fit_field, drskel.load_field            # field
     drskel.extract_skeleton, drskel.write_skeleton # skeleton
-    drskel.load_input, drskel.pipeline             # all of it (any input: cloud, mesh, image, outline)
+    drskel.load_input                              # any input (cloud, mesh, image, outline) as one shape
+    drskel.InputError                              # what every stage raises for bad input
+
+The whole run of one shape is drskel.pipeline.pipeline (a module of its own: a name of both would clash).
 """
 
 import importlib
@@ -26,7 +29,6 @@ _PUBLIC = {
     "load_field": "fields.neural",
     "extract_skeleton": "skeleton.extract",
     "write_skeleton": "skeleton.extract",
-    "pipeline": "pipeline",
     "load_input": "pipeline",
     "load_image": "io.outlines",
     "image_outline": "io.outlines",

@@ -9,6 +9,11 @@ per-step callback, and ``scripts/torch_step.py``). Every configuration runs in a
 so that its peak RSS is its own; the step's memory is ``peak - baseline`` (baseline: after
 imports, backend start and data creation). Ratios > 1 mean drskel is faster / smaller.
 
+Each drskel row also prints the step's GEMM rate (the FLOPs of the BLAS products it ran, per second of step) and
+its fraction of the machine's large-square sgemm rate (numpy's BLAS on 2048^2, same thread count); ``--gemm blas
+drjit`` runs drskel with both GEMMs of :mod:`drskel.nn.gemm` in the same run. Unset OPENBLAS_CORETYPE and
+OPENBLAS_L2_SIZE in this command's environment (they may be set on these machines and slow numpy's BLAS).
+
 ``--check-grad`` also compares drskel's float64 loss and parameter gradient with PyTorch's
 double-backward ones on one random batch.
 
@@ -36,7 +41,7 @@ def rss_mib() -> float:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
 
 
-def drskel_worker(points: int, threads: int, steps: int, warmup: int) -> dict:
+def drskel_worker(points: int, threads: int, steps: int, warmup: int, gemm: str = "auto") -> dict:
     import numpy as np
 
     import drskel  # noqa: F401
@@ -45,7 +50,7 @@ def drskel_worker(points: int, threads: int, steps: int, warmup: int) -> dict:
     from drskel.io.clouds import PointCloud
     from drskel.runtime import backend
 
-    be = backend.init("llvm", threads)
+    be = backend.init("llvm", threads, gemm)
     rng = np.random.default_rng(0)
     sphere = rng.normal(size=(20_000, 3))
     sphere /= np.linalg.norm(sphere, axis=1, keepdims=True)
@@ -59,9 +64,17 @@ def drskel_worker(points: int, threads: int, steps: int, warmup: int) -> dict:
         init="random",
     )
     baseline = rss_mib()
-    stamps = []
-    fit_field(cloud, config, callback=lambda step, row: stamps.append(time.perf_counter()))
+    from drskel.nn import gemm
+
+    stamps, flop_counts = [], []
+
+    def stamp(step, row):
+        stamps.append(time.perf_counter())
+        flop_counts.append(gemm.flops)
+
+    fit_field(cloud, config, callback=stamp)
     times = [b - a for a, b in zip(stamps[warmup:], stamps[warmup + 1 :])]
+    step_flops = (flop_counts[-1] - flop_counts[warmup]) / max(len(times), 1)
     return {
         "impl": "drskel",
         "backend": be.name,
@@ -69,9 +82,19 @@ def drskel_worker(points: int, threads: int, steps: int, warmup: int) -> dict:
         "threads": threads,
         "ms_per_step": 1e3 * statistics.median(times),
         "ms_min": 1e3 * min(times),
+        "gemm": be.gemm,
+        "gemm_gflop_per_step": step_flops / 1e9,
+        "gflops": step_flops / statistics.median(times) / 1e9,
         "peak_rss_mib": rss_mib(),
         "baseline_rss_mib": baseline,
     }
+
+
+def sgemm_peak(threads: int) -> float:
+    """The machine's large-square sgemm rate (GFLOP/s) with numpy's BLAS on ``threads`` threads, in a fresh process."""
+    out = run_json([sys.executable, str(HERE / "bench_gemm.py"), "--worker", "numpy", "--worker-threads", str(threads),
+                    "--points", "4096"])
+    return out["rates"]["peak (2048^2 sgemm)"]
 
 
 def run_json(command: list[str]) -> dict:
@@ -87,10 +110,9 @@ def steps_for(points: int) -> int:
 
 def check_gradients(torch_python: str) -> float:
     """Max relative difference of drskel's float64 parameter gradient to PyTorch's double backward."""
+    import drskel  # noqa: F401, I001  (chooses the libLLVM before drjit loads)
     import drjit as dr
     import numpy as np
-
-    import drskel  # noqa: F401
     from drskel.config import FitConfig
     from drskel.fields import neural as field
     from drskel.fields.neural import FieldSpec
@@ -133,31 +155,44 @@ def main() -> int:
     parser.add_argument("--torch-python", default=None, help="python of an environment with torch (omit: drskel only)")
     parser.add_argument("--check-grad", action="store_true", help="also cross-check gradients with PyTorch in float64")
     parser.add_argument("--warmup", type=int, default=3)
+    parser.add_argument("--gemm", nargs="+", default=["blas"], choices=("blas", "drjit"),
+                        help="who runs the core's GEMMs (drskel.nn.gemm); several: each, in the same run")
     parser.add_argument("--worker", nargs=3, type=int, metavar=("POINTS", "THREADS", "STEPS"), help=argparse.SUPPRESS)
+    parser.add_argument("--worker-gemm", default="auto", help=argparse.SUPPRESS)
     args = parser.parse_args()
     if args.worker:
-        print(json.dumps(drskel_worker(*args.worker, warmup=args.warmup)))
+        print(json.dumps(drskel_worker(*args.worker, warmup=args.warmup, gemm=args.worker_gemm)))
         return 0
 
-    print(f"machine: {platform.processor() or platform.machine()}, {len(__import__('os').sched_getaffinity(0))} cores available")
+    from bench_gemm import cpu_model
+
+    print(f"machine: {cpu_model()}, {len(__import__('os').sched_getaffinity(0))} cores available")
     if args.check_grad and args.torch_python:
         check_gradients(args.torch_python)
-    header = f"{'points':>7} {'thr':>3} | {'drskel ms':>9} {'MiB':>6} | {'torch ms':>9} {'MiB':>6} | {'speed-up':>8} {'mem ratio':>9}"
+    header = (f"{'points':>7} {'thr':>3} {'gemm':>5} | {'drskel ms':>9} {'MiB':>6} {'GFLOP/s':>7} {'peak':>5} | "
+              f"{'torch ms':>9} {'MiB':>6} | {'speed-up':>8} {'mem ratio':>9}")
     print(header)
     print("-" * len(header))
+    peaks = {threads: sgemm_peak(threads) for threads in args.threads}
+    print("large-square sgemm peak (numpy's BLAS, 2048^2): " + ", ".join(f"{peaks[t]:.0f} GFLOP/s on {t} thread(s)" for t in args.threads))
     for points in args.points:
         for threads in args.threads:
             steps = steps_for(points)
-            ours = run_json([sys.executable, __file__, "--warmup", str(args.warmup), "--worker", str(points), str(threads), str(steps)])
-            our_mem = ours["peak_rss_mib"] - ours["baseline_rss_mib"]
-            line = f"{points:>7} {threads:>3} | {ours['ms_per_step']:>9.1f} {our_mem:>6.0f} |"
+            theirs = None
             if args.torch_python:
                 theirs = run_json([args.torch_python, str(HERE / "torch_step.py"), "--points", str(points), "--threads",
                                    str(threads), "--steps", str(steps), "--warmup", str(args.warmup), "--json"])
-                their_mem = theirs["peak_rss_mib"] - theirs["baseline_rss_mib"]
-                line += (f" {theirs['ms_per_step']:>9.1f} {their_mem:>6.0f} | {theirs['ms_per_step'] / ours['ms_per_step']:>7.2f}x"
-                         f" {our_mem / max(their_mem, 1e-9):>9.2f}")
-            print(line, flush=True)
+            for gemm in args.gemm:
+                ours = run_json([sys.executable, __file__, "--warmup", str(args.warmup), "--worker", str(points), str(threads),
+                                 str(steps), "--worker-gemm", gemm])
+                our_mem = ours["peak_rss_mib"] - ours["baseline_rss_mib"]
+                line = f"{points:>7} {threads:>3} {gemm:>5} | {ours['ms_per_step']:>9.1f} {our_mem:>6.0f} "
+                line += f"{ours['gflops']:>7.1f} {ours['gflops'] / peaks[threads]:>5.0%} |" if gemm == "blas" else f"{'':>7} {'':>5} |"
+                if theirs is not None:
+                    their_mem = theirs["peak_rss_mib"] - theirs["baseline_rss_mib"]
+                    line += (f" {theirs['ms_per_step']:>9.1f} {their_mem:>6.0f} | {theirs['ms_per_step'] / ours['ms_per_step']:>7.2f}x"
+                             f" {our_mem / max(their_mem, 1e-9):>9.2f}")
+                print(line, flush=True)
     return 0
 
 

@@ -267,3 +267,47 @@ def test_a_checkpoint_of_another_network_is_refused(tmp_path):
     (tmp_path / "junk.npz").write_bytes(b"not a zip")
     with pytest.raises(InputError, match="not a drskel checkpoint"):
         Checkpoint.load(tmp_path / "junk.npz")
+
+
+# ---------------------------------------------------------------------- the BLAS GEMMs
+@pytest.mark.parametrize("shape", [(5000, 64, 64), (64, 20000, 64), (300, 3, 64)])
+def test_blas_products_are_the_same_at_any_thread_count(shape):
+    from drskel.nn import gemm
+
+    m, k, n = shape
+    rng = np.random.default_rng(0)
+    A = rng.standard_normal((m, k)).astype(np.float32)
+    B = rng.standard_normal((k, n)).astype(np.float32)
+    outs = []
+    for threads in (1, 2, 3):
+        out = np.empty((m, n), np.float32)
+        gemm._blas(A, B, out, threads)
+        outs.append(out)
+    np.testing.assert_array_equal(outs[0], outs[1])
+    np.testing.assert_array_equal(outs[0], outs[2])
+    np.testing.assert_allclose(outs[0], A.astype(np.float64) @ B.astype(np.float64), rtol=1e-4, atol=1e-3 * np.sqrt(k))
+
+
+def test_both_gemms_give_the_same_jets(active_backend):
+    """The BLAS op and dr.matmul agree (float64) on values and parameter gradients of a loss of every jet."""
+    from drskel.runtime import backend
+
+    if active_backend.name != "llvm":
+        pytest.skip("the BLAS GEMMs run on the LLVM backend")
+    spec, params = random_net("sine", in_dim=3, out_dim=3, width=16, depth=3, seed=5)
+    x = points(50, 3)
+    results = {}
+    try:
+        for which in ("blas", "drjit"):
+            backend.init(active_backend.name, active_backend.threads, which)
+            flat = flat64(params)
+            dr.enable_grad(flat)
+            jet = jets.Jet(spec, jets.unflatten(spec, flat), tensor64(x))
+            div = jets.divergence(jet.jacobian())
+            loss = dr.mean(div * div) + dr.mean(jet.value[0] * jet.value[1])
+            dr.backward(loss)
+            results[which] = (to_numpy(loss), np.asarray(dr.grad(flat)))
+    finally:
+        backend.init(active_backend.name, active_backend.threads, active_backend.gemm)
+    np.testing.assert_allclose(results["blas"][0], results["drjit"][0], rtol=1e-12)
+    np.testing.assert_allclose(results["blas"][1], results["drjit"][1], rtol=1e-10, atol=1e-14)

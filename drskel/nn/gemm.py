@@ -8,12 +8,18 @@ result written in place into a Dr.Jit array), while the elementwise work between
 kernels. On CUDA it is ``dr.matmul``. Which one runs is the backend's choice (:mod:`drskel.runtime.backend`,
 ``gemm``): the rule is BLAS on LLVM, Dr.Jit on CUDA, overridable for measurements.
 
-Results do not depend on the thread count: each output element of a BLAS product is summed by one thread in
-a fixed order (OpenBLAS splits M and N across threads, never K), and Dr.Jit accumulates the contributions of
-the products that share a weight in the order of its AD graph.
+Threads: BLAS itself runs on one thread, and drskel splits a product into blocks run by a small pool of Python
+threads (numpy releases the GIL): a tall product by rows, a weight gradient (a short, wide output with a long
+inner dimension K) into K-chunks of a fixed size whose partial products are summed in chunk order. So results do
+not depend on the thread count (the blocks, not the threads, fix the order of every sum), and waiting threads
+sleep instead of spinning: OpenBLAS's own threads busy-wait between products, which under shared cores made a
+2-thread step 10x slower.
 """
 
 from __future__ import annotations
+
+import concurrent.futures
+import threading
 
 import drjit as dr
 import numpy as np
@@ -21,19 +27,73 @@ import numpy as np
 from drskel.runtime import backend
 
 
+#: Floating-point operations of the BLAS products run so far (2 m k n each): benchmarks read it per step.
+flops = 0
+
+
 def _host(tensor) -> np.ndarray:
     """A numpy view of an (evaluated) Dr.Jit LLVM tensor's memory."""
     return np.asarray(tensor)
 
 
+#: Rows per block of a tall product, at least (smaller products run whole).
+ROW_BLOCK = 2048
+#: Inner-dimension chunk of a weight gradient: fixed, so that the sum's order is the same at any thread count.
+K_CHUNK = 8192
+
+_POOL: concurrent.futures.ThreadPoolExecutor | None = None
+_POOL_LOCK = threading.Lock()
+
+
+def _pool(threads: int) -> concurrent.futures.ThreadPoolExecutor | None:
+    global _POOL
+    if threads <= 1:
+        return None
+    with _POOL_LOCK:
+        if _POOL is None or _POOL._max_workers != threads:
+            if _POOL is not None:
+                _POOL.shutdown(wait=True)
+            _POOL = concurrent.futures.ThreadPoolExecutor(max_workers=threads, thread_name_prefix="drskel-gemm")
+        return _POOL
+
+
+def _run(tasks, threads: int) -> None:
+    pool = _pool(min(threads, len(tasks)))
+    if pool is None:
+        for task in tasks:
+            task()
+        return
+    for future in [pool.submit(task) for task in tasks]:
+        future.result()
+
+
+def _blas(A: np.ndarray, B: np.ndarray, out: np.ndarray, threads: int) -> None:
+    """out = A B on ``threads`` threads, the blocking independent of ``threads``."""
+    m, k = A.shape
+    if m >= 2 * ROW_BLOCK:
+        edges = [*range(0, m - ROW_BLOCK // 2, ROW_BLOCK), m]  # fixed blocks: the same sums at any thread count
+        _run([lambda lo=lo, hi=hi: np.matmul(A[lo:hi], B, out=out[lo:hi]) for lo, hi in zip(edges[:-1], edges[1:])],
+             threads)
+    elif k > K_CHUNK:
+        starts = range(0, k, K_CHUNK)
+        partials = np.empty((len(starts), *out.shape), out.dtype)
+        _run([lambda i=i, lo=lo: np.matmul(A[:, lo:lo + K_CHUNK], B[lo:lo + K_CHUNK], out=partials[i])
+              for i, lo in enumerate(starts)], threads)
+        np.sum(partials, axis=0, out=out) if len(starts) > 1 else np.copyto(out, partials[0])
+    else:
+        np.matmul(A, B, out=out)
+
+
 def _product(a, b, transpose_a: bool, transpose_b: bool):
     """a^(T?) b^(T?) into a fresh Dr.Jit tensor, by numpy's BLAS, without copies."""
+    global flops
     A, B = _host(a), _host(b)
     A = A.T if transpose_a else A
     B = B.T if transpose_b else B
     out = dr.empty(type(a), (A.shape[0], B.shape[1]))
     dr.eval(out)
-    np.matmul(A, B, out=_host(out))
+    _blas(A, B, _host(out), backend.current().threads)
+    flops += 2 * A.shape[0] * A.shape[1] * B.shape[1]
     return out
 
 

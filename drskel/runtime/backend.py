@@ -241,12 +241,13 @@ def _check_llvm(dr) -> Path:
 _BLAS_LIMITS = None
 
 
-def _limit_blas_threads(threads: int) -> None:
-    """Give numpy's BLAS the backend's thread count (it would start one thread per core of its own)."""
+def _limit_blas_threads() -> None:
+    """numpy's BLAS on one thread: drskel.nn.gemm runs its blocks on the backend's threads (OpenBLAS's own
+    threads busy-wait between products, which under shared cores costs more than it gives)."""
     global _BLAS_LIMITS
     from threadpoolctl import threadpool_limits
 
-    _BLAS_LIMITS = threadpool_limits(limits=threads, user_api="blas")
+    _BLAS_LIMITS = threadpool_limits(limits=1, user_api="blas")
 
 
 def init(backend: str = "auto", threads: int | None = None, gemm: str = "auto") -> Backend:
@@ -257,7 +258,7 @@ def init(backend: str = "auto", threads: int | None = None, gemm: str = "auto") 
     backend : {"auto", "llvm", "cuda"}
         ``auto`` takes CUDA when a GPU is usable, else LLVM.
     threads : int, optional
-        LLVM worker threads; default: all cores. numpy's BLAS gets the same count.
+        LLVM worker threads; default: all cores. The BLAS GEMMs run on as many (:mod:`drskel.nn.gemm`).
     gemm : {"auto", "blas", "drjit"}
         The neural core's GEMMs (:mod:`drskel.nn.gemm`). ``auto``, the documented rule: numpy's BLAS on LLVM
         (Dr.Jit 1.5's CPU GEMM runs the step's shapes at a fraction of the machine's sgemm rate), Dr.Jit's
@@ -286,7 +287,7 @@ def init(backend: str = "auto", threads: int | None = None, gemm: str = "auto") 
     if chosen == "blas":
         if name != "llvm":
             raise BackendError("gemm='blas' runs on host memory: it needs the LLVM backend; use gemm='drjit' on CUDA.")
-        _limit_blas_threads(dr.thread_count())
+        _limit_blas_threads()
     _CURRENT = Backend(name=name, threads=dr.thread_count(), libllvm=libllvm, gemm=chosen)
     log.info("Dr.Jit backend %s, %d threads, GEMMs by %s%s", name, _CURRENT.threads, chosen, f", {libllvm}" if libllvm else "")
     return _CURRENT
