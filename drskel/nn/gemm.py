@@ -26,7 +26,6 @@ import numpy as np
 
 from drskel.runtime import backend
 
-
 #: Floating-point operations of the BLAS products run so far (2 m k n each): benchmarks read it per step.
 flops = 0
 
