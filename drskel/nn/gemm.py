@@ -44,10 +44,8 @@ _POOL: concurrent.futures.ThreadPoolExecutor | None = None
 _POOL_LOCK = threading.Lock()
 
 
-def _pool(threads: int) -> concurrent.futures.ThreadPoolExecutor | None:
+def _pool(threads: int) -> concurrent.futures.ThreadPoolExecutor:
     global _POOL
-    if threads <= 1:
-        return None
     with _POOL_LOCK:
         if _POOL is None or _POOL._max_workers != threads:
             if _POOL is not None:
@@ -57,12 +55,25 @@ def _pool(threads: int) -> concurrent.futures.ThreadPoolExecutor | None:
 
 
 def _run(tasks, threads: int) -> None:
-    pool = _pool(min(threads, len(tasks)))
-    if pool is None:
+    """Run the blocks on ``threads`` threads, the calling one included (each takes the next block when free)."""
+    helpers = min(threads, len(tasks)) - 1
+    if helpers <= 0:
         for task in tasks:
             task()
         return
-    for future in [pool.submit(task) for task in tasks]:
+    queue, lock = iter(tasks), threading.Lock()
+
+    def work():
+        while True:
+            with lock:
+                task = next(queue, None)
+            if task is None:
+                return
+            task()
+
+    futures = [_pool(helpers).submit(work) for _ in range(helpers)]
+    work()
+    for future in futures:
         future.result()
 
 
