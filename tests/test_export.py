@@ -44,11 +44,11 @@ def test_skeleton_ply_header_is_plain(tmp_path):
     header = path.read_bytes().split(b"end_header\n")[0].decode("ascii").splitlines()
     assert header[:2] == ["ply", "format binary_little_endian 1.0"]
     assert [line for line in header if not line.startswith("comment")][2:] == [
-        "element vertex 6", "property float x", "property float y", "property float z", "property float radius",
+        "element vertex 6", "property double x", "property double y", "property double z", "property double radius",
         "element edge 3", "property int vertex1", "property int vertex2",
         "element face 2", "property list uchar int vertex_indices",
     ]
-    assert len(path.read_bytes().split(b"end_header\n")[1]) == 6 * 16 + 3 * 8 + 2 * 13
+    assert len(path.read_bytes().split(b"end_header\n")[1]) == 6 * 32 + 3 * 8 + 2 * 13
 
 
 def test_skeleton_ply_loads_in_trimesh(tmp_path):
@@ -285,3 +285,17 @@ def test_ply_reader_messages(tmp_path, text, message):
     with pytest.raises(ValueError, match=message):
         ply.read_ply(path)
 
+
+
+def test_skeleton_ply_keeps_coordinates_far_from_the_origin(tmp_path):
+    """Positions and radii are doubles: at a 1e6 offset float32 would snap them to 1/16 (radius errors of 0.03)."""
+    offset = np.array([1e6, -2e6, 3e6])
+    vertices = offset + np.array([[0.0, 0.0, 0.0], [0.123456789, 0.5, 0.25], [0.2, 0.7, 0.1]])
+    radii = np.array([0.21, 0.2345678, 0.19])
+    path = tmp_path / "skeleton.ply"
+    export.write_skeleton_ply(path, vertices, radii, [[0, 1], [1, 2]], np.zeros((0, 3), np.int64))
+    mesh = export.read_skeleton_ply(path)
+    np.testing.assert_array_equal(mesh.vertices, vertices)
+    np.testing.assert_array_equal(mesh.radii, radii)
+    export.write_points_ply(tmp_path / "points.ply", vertices, radius=radii)
+    assert b"property double x" in (tmp_path / "points.ply").read_bytes()[:400]

@@ -30,7 +30,8 @@ def _xyz_columns(points: np.ndarray) -> list[np.ndarray]:
 
 
 def _xyz(points: np.ndarray) -> list[PlyColumn]:
-    return [PlyColumn(axis, "float", column) for axis, column in zip("xyz", _xyz_columns(points))]
+    # double: input coordinates far from the origin (a scan at 1e6) would snap to float32's 1/16 there
+    return [PlyColumn(axis, "double", column) for axis, column in zip("xyz", _xyz_columns(points))]
 
 
 def _checked_skeleton(vertices, radii, edges, triangles):
@@ -52,7 +53,7 @@ def write_skeleton_ply(path, vertices, radii, edges, triangles) -> None:
     """
     vertices, radii, edges, triangles = _checked_skeleton(vertices, radii, edges, triangles)
     write_ply(path, [
-        ("vertex", _xyz(vertices) + [PlyColumn("radius", "float", radii)]),
+        ("vertex", _xyz(vertices) + [PlyColumn("radius", "double", radii)]),
         ("edge", [PlyColumn("vertex1", "int", edges[:, 0]), PlyColumn("vertex2", "int", edges[:, 1])]),
         ("face", [PlyColumn("vertex_indices", "int", triangles, list_count_type="uchar")]),
     ], comment=f"drskel skeleton, {vertices.shape[1]}D")
@@ -71,7 +72,7 @@ def _ply_property_for(name: str, values, count: int) -> PlyColumn:
             raise InputError(f"{name}: values exceed the PLY int (32-bit) range")
         return PlyColumn(name, "int", array)
     if np.issubdtype(array.dtype, np.floating):
-        return PlyColumn(name, "float", array)
+        return PlyColumn(name, "double" if array.dtype == np.float64 else "float", array)
     raise InputError(f"{name}: expected numbers or booleans, got dtype {array.dtype}")
 
 
@@ -105,7 +106,7 @@ def read_skeleton_ply(path) -> SkeletalMesh:
     Returns
     -------
     SkeletalMesh
-        3D ``vertices`` (float64, from float32), ``radii``, and ``edges`` / ``triangles``
+        3D ``vertices`` (float64), ``radii``, and ``edges`` / ``triangles``
         (empty when the file has no such element).
     """
     elements = read_ply(path)
