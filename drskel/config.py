@@ -240,6 +240,15 @@ def skeleton_preset(name: str, **overrides) -> SkeletonConfig:
     return SkeletonConfig(**settings)
 
 
+def configs_for(dim: int, name: str | None = None, fit: dict | None = None,
+                skeleton: dict | None = None) -> tuple[str, FitConfig, SkeletonConfig]:
+    """The preset ``name`` (default: the one of ``dim``, see :func:`default_preset`) and its fit and skeleton
+    configurations with the field overrides ``fit`` and ``skeleton``: how ``drskel.fit`` and ``drskel.batch``
+    resolve one shape's settings."""
+    name = name if name is not None else default_preset(dim)
+    return name, preset(name, **(fit or {})), skeleton_preset(name, **(skeleton or {}))
+
+
 def default_preset(dim: int) -> str:
     """The preset used when none is named: ``glyph`` for 2D input, ``fast`` for 3D."""
     return "glyph" if dim == 2 else "fast"

@@ -21,10 +21,8 @@ from drskel.config import (
     SkeletonConfig,
     add_arguments,
     add_runtime_arguments,
-    default_preset,
+    configs_for,
     overrides_from,
-    preset,
-    skeleton_preset,
     start,
 )
 
@@ -92,9 +90,8 @@ def add_run_arguments(parser: argparse.ArgumentParser) -> None:
 
 def configs_from(args: argparse.Namespace, dim: int) -> tuple[str, FitConfig, SkeletonConfig]:
     """The preset's name (``--preset`` or the default for ``dim``) and its configs with the command line's overrides."""
-    name = args.preset if args.preset is not None else default_preset(dim)
-    fit_config = preset(name, **overrides_from(args, FitConfig))
-    return name, fit_config, skeleton_preset(name, **overrides_from(args, SkeletonConfig, prefix="skeleton_"))
+    return configs_for(dim, args.preset, overrides_from(args, FitConfig),
+                       overrides_from(args, SkeletonConfig, prefix="skeleton_"))
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -1,0 +1,287 @@
+"""drskel.batch: many shapes on Dask.
+
+A local cluster of two workers on four tiny shapes, one a bad file; the rerun that skips them; a
+killed run resumed; a ``dask scheduler`` and ``dask worker`` on the loopback address driven by
+``--scheduler``; index.html in a headless browser (and, without one, parsed).
+"""
+
+from __future__ import annotations
+
+import csv
+import html.parser
+import json
+import os
+import re
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+from PIL import Image
+
+from drskel import batch
+from drskel.errors import InputError
+from drskel.io.clouds import save_point_cloud
+from drskel.io.demo import torus_cloud
+
+ROOT = Path(__file__).resolve().parents[1]
+TINY_FIT = {"steps": 5, "batch_surface": 256, "batch_box": 256, "learning_points": 100, "mesh_samples": 1500}
+TINY_SKELETON = {"samples": 500, "repulsion_iterations": 5}
+TINY_FLAGS = ["--batch-surface", "256", "--batch-box", "256", "--learning-points", "100", "--mesh-samples", "1500",
+              "--skeleton-samples", "500", "--skeleton-repulsion-iterations", "5", "--no-render", "--no-slices",
+              "--dashboard", ""]
+
+
+def ring_image(path: Path, size: int = 96) -> None:
+    """A dark annulus on white: a 2D input with one loop."""
+    yy, xx = np.mgrid[:size, :size]
+    radius = np.hypot(xx - size / 2, yy - size / 2)
+    ink = (radius < 0.36 * size) & (radius > 0.17 * size)
+    Image.fromarray((255 * ~ink).astype(np.uint8)).save(path)
+
+
+def make_inputs(folder: Path, tori: int = 2, broken: bool = True, ring: bool = True) -> Path:
+    folder.mkdir(parents=True)
+    for k in range(tori):
+        suffix = ".npz" if k % 2 else ".xyz"
+        save_point_cloud(folder / f"torus_{k}{suffix}", torus_cloud(0.7 - 0.05 * k, 0.2, count=1500, seed=k))
+    if ring:
+        ring_image(folder / "ring.png")
+    if broken:
+        (folder / "broken.xyz").write_text("0 0 0 1 0 0\nnot a number\n")
+    return folder
+
+
+def child_env() -> dict:
+    """The environment of a subprocess: this tree first on the path (as for the test process)."""
+    paths = [str(ROOT)] + [p for p in os.environ.get("PYTHONPATH", "").split(os.pathsep) if p]
+    return {**os.environ, "PYTHONPATH": os.pathsep.join(paths)}
+
+
+def batch_command(*args: str) -> list[str]:
+    return [sys.executable, "-m", "drskel.batch", *args]
+
+
+def read_rows(path: Path) -> dict[str, dict]:
+    with open(path, newline="") as f:
+        return {row["name"]: row for row in csv.DictReader(f)}
+
+
+def stop(process: subprocess.Popen) -> None:
+    """End a subprocess started in its own session, and everything it started."""
+    if process.poll() is None:
+        os.killpg(process.pid, signal.SIGTERM)
+        try:
+            process.wait(10)
+        except subprocess.TimeoutExpired:
+            os.killpg(process.pid, signal.SIGKILL)
+            process.wait(10)
+
+
+@pytest.fixture(scope="module")
+def local_run(tmp_path_factory):
+    """Four shapes (two 3D clouds, a 2D image, a broken file) on a local cluster of two workers."""
+    tmp = tmp_path_factory.mktemp("batch")
+    inputs = make_inputs(tmp / "in")
+    out = tmp / "out"
+    result = batch.run_batch([inputs], out, fit=TINY_FIT, skeleton=TINY_SKELETON, slices=False, render=False,
+                             workers=2, dashboard=None, progress=None)
+    return inputs, out, result
+
+
+def test_local_cluster_runs_every_shape_and_records_the_bad_file(local_run):
+    _, out, result = local_run
+    status = {shape.name: shape.status for shape in result.shapes}
+    assert status == {"broken": "failed", "ring": "done", "torus_0": "done", "torus_1": "done"}
+    assert not result.ok
+    broken = result.failed[0]
+    assert "InputError" in broken.message and "broken.xyz" in broken.message
+    assert "Traceback" in (out / "errors" / "broken.txt").read_text()
+    rows = read_rows(out / "batch.csv")
+    assert list(rows) == ["broken", "ring", "torus_0", "torus_1"]
+    assert rows["broken"]["status"] == "failed" and rows["broken"]["message"] == broken.message
+    assert (rows["ring"]["dim"], rows["ring"]["preset"]) == ("2", "glyph")
+    assert (rows["torus_0"]["dim"], rows["torus_1"]["preset"]) == ("3", "fast")
+    for name in ("ring", "torus_0", "torus_1"):
+        folder = out / name
+        for output in ("field.npz", "config.json", "losses.csv", "skeleton.ply", "skeleton.json", "log.txt"):
+            assert (folder / output).is_file(), (name, output)
+        config = json.loads((folder / "config.json").read_text())
+        assert config["fit"]["steps"] == 5 and config["batch"]["input_sha256"] == batch.file_digest(
+            config["batch"]["input"])
+        assert int(rows[name]["balls"]) > 0 and rows[name]["b0"] != ""
+    # One task per shape, in the workers (two processes, not this one), one Dr.Jit thread each.
+    workers = {rows[name]["worker"] for name in ("ring", "torus_0", "torus_1")}
+    assert len(workers) == 2 and not any(w.endswith(f":{os.getpid()}") for w in workers)
+    assert {json.loads((out / n / "config.json").read_text())["batch"]["threads"] for n in ("ring", "torus_0")} == {1}
+    assert not [p.name for p in out.iterdir() if p.name.startswith(".")]  # no partial folder left
+
+
+def test_rerun_skips_the_complete_shapes_and_retries_the_failed_one(local_run):
+    inputs, out, _ = local_run
+    stamps = {n: (out / n / "config.json").stat().st_mtime_ns for n in ("ring", "torus_0", "torus_1")}
+    again = batch.run_batch([inputs], out, fit=TINY_FIT, skeleton=TINY_SKELETON, slices=False, render=False,
+                            workers=1, dashboard=None, progress=None)
+    assert {s.name: s.status for s in again.shapes} == {"broken": "failed", "ring": "skipped", "torus_0": "skipped",
+                                                         "torus_1": "skipped"}
+    assert stamps == {n: (out / n / "config.json").stat().st_mtime_ns for n in stamps}
+    rows = read_rows(out / "batch.csv")
+    assert [rows[n]["status"] for n in ("ring", "torus_0")] == ["skipped", "skipped"]
+    assert int(rows["torus_0"]["balls"]) > 0  # a skipped shape's row is read back from its outputs
+
+
+def test_the_key_follows_the_input_bytes_and_the_resolved_configuration():
+    request = batch.Request(fit={"steps": 5})
+    key = request.key("abc", 3)
+    assert key == batch.Request(fit={"steps": 5}).key("abc", 3)
+    assert key != request.key("abd", 3)  # other bytes
+    assert key != batch.Request(fit={"steps": 6}).key("abc", 3)
+    assert key != batch.Request(fit={"steps": 5}, preset="paper").key("abc", 3)
+    assert key != batch.Request(fit={"steps": 5}, render=False).key("abc", 3)
+    # The 2D outline settings matter to 2D shapes only; the worker's backend and threads to none.
+    thresholds = batch.Request(outline=batch.OutlineConfig(threshold=0.4)), batch.Request()
+    assert thresholds[0].key("abc", 3) == thresholds[1].key("abc", 3)
+    assert thresholds[0].key("abc", 2) != thresholds[1].key("abc", 2)
+    assert batch.Request(threads=2).key("abc", 2) == batch.Request().key("abc", 2)
+
+
+def test_inputs_are_files_folders_and_globs(tmp_path):
+    (tmp_path / "a" / "sub").mkdir(parents=True)
+    for path in ("a/x.xyz", "a/sub/y.ply", "a/notes.txt.bak", "a/.hidden/z.xyz", "b.xyz", "b.png", "errors.xyz"):
+        (tmp_path / path).parent.mkdir(parents=True, exist_ok=True)
+        (tmp_path / path).write_text("")
+    specs = batch.expand_inputs([tmp_path / "a", str(tmp_path / "b.*"), tmp_path / "errors.xyz"])
+    assert [s.name for s in specs] == ["sub__y", "x", "b_png", "b_xyz", "errors_xyz"]
+    assert batch.expand_inputs([tmp_path / "b.xyz", str(tmp_path / "b.xyz")]) == [
+        batch.ShapeSpec("b", (tmp_path / "b.xyz").resolve())]
+    with pytest.raises(InputError, match="matches no file"):
+        batch.expand_inputs([str(tmp_path / "*.obj")])
+    with pytest.raises(InputError, match="no such file"):
+        batch.expand_inputs([tmp_path / "missing.ply"])
+    with pytest.raises(InputError, match="steps"):  # before any cluster starts
+        batch.run_batch([tmp_path / "b.xyz"], tmp_path / "out", fit={"steps": 0}, progress=None)
+
+
+def _partial_folders(out: Path) -> list[str]:
+    return [p.name for p in out.iterdir() if batch.PARTIAL in p.name] if out.is_dir() else []
+
+
+@pytest.mark.slow
+def test_a_killed_run_resumes_where_it_stopped(tmp_path):
+    inputs = make_inputs(tmp_path / "in", tori=4, broken=False, ring=False)
+    out = tmp_path / "out"
+    command = batch_command(str(inputs), "--out", str(out), "--workers", "1", "--steps", "60", *TINY_FLAGS)
+    run = subprocess.Popen(command, env=child_env(), start_new_session=True, stdout=subprocess.DEVNULL,
+                           stderr=subprocess.PIPE)
+    try:
+        deadline = time.monotonic() + 180
+        while not any((out / f"torus_{k}" / "config.json").exists() for k in range(4)):
+            assert run.poll() is None, run.stderr.read().decode()[-3000:]
+            assert time.monotonic() < deadline, "no shape finished in 180 s"
+            time.sleep(0.05)
+    finally:
+        os.killpg(run.pid, signal.SIGKILL)  # the driver, its scheduler and its workers, mid-shape
+        run.wait(30)
+    done_before = sorted(p.name for p in out.iterdir() if p.name.startswith("torus_"))
+    assert 1 <= len(done_before) < 4, done_before
+    stamps = {name: (out / name / "config.json").stat().st_mtime_ns for name in done_before}
+    again = subprocess.run(command, check=False, env=child_env(), capture_output=True, text=True, timeout=300)
+    assert again.returncode == 0, again.stderr[-3000:]
+    rows = read_rows(out / "batch.csv")
+    assert {n: r["status"] for n, r in rows.items()} == {
+        f"torus_{k}": "skipped" if f"torus_{k}" in done_before else "done" for k in range(4)}
+    assert stamps == {name: (out / name / "config.json").stat().st_mtime_ns for name in done_before}
+    assert not _partial_folders(out)
+    assert "4 shapes" in again.stdout
+
+
+@pytest.mark.slow
+def test_an_existing_scheduler_and_worker_on_loopback(tmp_path):
+    inputs = make_inputs(tmp_path / "in", tori=2, broken=True, ring=False)
+    scheduler_file = tmp_path / "scheduler.json"
+    logs = tmp_path / "logs"
+    logs.mkdir()
+    processes = []
+
+    def start(name: str, *args: str) -> subprocess.Popen:
+        with open(logs / f"{name}.log", "w") as log:
+            process = subprocess.Popen([sys.executable, "-m", "dask", *args], env=child_env(), cwd=tmp_path,
+                                       start_new_session=True, stdout=log, stderr=subprocess.STDOUT)
+        processes.append(process)
+        return process
+
+    try:
+        start("scheduler", "scheduler", "--host", "127.0.0.1", "--port", "0", "--no-dashboard",
+              "--scheduler-file", str(scheduler_file))
+        deadline = time.monotonic() + 60
+        while not scheduler_file.exists():
+            assert time.monotonic() < deadline, (logs / "scheduler.log").read_text()
+            time.sleep(0.1)
+        time.sleep(0.2)  # the file is written whole, then read
+        address = json.loads(scheduler_file.read_text())["address"]
+        assert address.startswith("tcp://127.0.0.1:")
+        start("worker", "worker", address, "--nthreads", "1", "--nworkers", "1", "--no-dashboard",
+              "--host", "127.0.0.1", "--local-directory", str(tmp_path / "dask-worker"))
+        out = tmp_path / "out"
+        done = subprocess.run(batch_command(str(inputs), "--out", str(out), "--scheduler", address, "--steps", "5",
+                                            *TINY_FLAGS), check=False, env=child_env(), capture_output=True, text=True,
+                              timeout=240)
+        assert done.returncode == 1, done.stderr[-3000:]  # the broken file
+        assert f"on scheduler {address}" in done.stderr
+        assert "failed: broken" in done.stderr
+        rows = read_rows(out / "batch.csv")
+        assert {n: r["status"] for n, r in rows.items()} == {"broken": "failed", "torus_0": "done", "torus_1": "done"}
+        assert all(int(rows[n]["balls"]) > 0 for n in ("torus_0", "torus_1"))
+    finally:
+        for process in reversed(processes):
+            stop(process)
+
+
+class _Images(html.parser.HTMLParser):
+    def __init__(self):
+        super().__init__()
+        self.images, self.headers = [], []
+
+    def handle_starttag(self, tag, attrs):
+        attrs = dict(attrs)
+        if tag == "img":
+            self.images.append(attrs["src"])
+        if tag == "th" and "data-column" in attrs:
+            self.headers.append(attrs["data-column"])
+
+
+def test_index_links_every_figure(local_run):
+    _, out, _ = local_run
+    parser = _Images()
+    parser.feed((out / "index.html").read_text())
+    assert {"name", "status", "b0", "b1", "fit_s", "message"} <= set(parser.headers)
+    assert sorted(parser.images) == ["ring/overlay.png", "ring/skeleton.svg"]  # 3D ran with --no-render
+    assert all((out / src).is_file() for src in parser.images)
+
+
+def _browser() -> str | None:
+    return next((path for name in ("chromium", "chromium-browser", "google-chrome", "chrome")
+                 if (path := shutil.which(name))), None)
+
+
+def test_index_loads_in_a_headless_browser_with_every_image_and_sorts(local_run, tmp_path):
+    browser = _browser()
+    if browser is None:
+        pytest.skip("no chromium / chrome here (apt-get install chromium); test_index_links_every_figure still ran")
+    _, out, _ = local_run
+    url = (out / "index.html").resolve().as_uri() + "#sort=-name"
+    done = subprocess.run([browser, "--headless", "--no-sandbox", "--disable-gpu", "--no-first-run",
+                           f"--user-data-dir={tmp_path / 'profile'}", "--virtual-time-budget=10000", "--dump-dom",
+                           url], check=False, capture_output=True, text=True, timeout=120)
+    assert done.returncode == 0, done.stderr[-2000:]
+    dom = done.stdout
+    shown = re.search(r'<body[^>]*data-images="(\d+)/(\d+)"', dom)
+    assert shown is not None, dom[:2000]
+    assert shown.group(1) == shown.group(2) == "2"  # every figure decoded and shown
+    names = re.findall(r'<tr class="\w+"><td data-value="([^"]+)"', dom)
+    assert names == ["torus_1", "torus_0", "ring", "broken"]  # sorted by the address' #sort=-name
+    assert 'class="desc"' in dom
