@@ -332,19 +332,17 @@ def on_worker(function: Callable, *args, backend_name: str = "llvm", threads: in
         return function(*args, **kwargs)
 
 
-def run_on_dask(client, function: Callable, items: Sequence, *, threads: int = 1, backend_name: str = "llvm",
-                names: Sequence[str] | None = None) -> Iterator[tuple[int, object]]:
-    """``function(item)`` for every item, one Dask task each under :func:`worker_backend`: yields
-    ``(index, result)`` as they finish (a task's exception is raised here)."""
+def run_on_dask(client, function: Callable, calls: Sequence[tuple], *, threads: int = 1, backend_name: str = "llvm",
+                label: str | None = None) -> Iterator[tuple[int, object]]:
+    """``function(*arguments)`` for every tuple of ``calls``, one Dask task each under :func:`worker_backend`
+    (submitted in order: the scheduler starts them roughly first come, first served); yields
+    ``(index, result)`` as they finish. A task's exception is raised here."""
     from distributed import as_completed
 
-    tag = uuid.uuid4().hex[:8]
-    futures = {}
-    for index, item in enumerate(items):
-        label = names[index] if names is not None else getattr(function, "__name__", "task")
-        future = client.submit(on_worker, function, item, backend_name=backend_name, threads=threads,
-                               key=f"{label}-{index}-{tag}", pure=False)
-        futures[future] = index
+    tag, label = uuid.uuid4().hex[:8], label or getattr(function, "__name__", "task")
+    futures = {client.submit(on_worker, function, *arguments, backend_name=backend_name, threads=threads,
+                             key=f"{label}-{index}-{tag}", pure=False): index
+               for index, arguments in enumerate(calls)}
     for future in as_completed(futures):
         yield futures[future], future.result()
 

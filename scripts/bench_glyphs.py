@@ -64,7 +64,9 @@ scikit-image's (again the better one).
 Outputs: ``--out`` (default out/glyph_bench) gets runs.csv, glyph_benchmark.md and
 glyphs_sheet.png; a full run also copies them to docs/ (glyph_benchmark.csv,
 glyph_benchmark.md, glyphs_sheet.png). ``--quick`` (2 glyphs, 1 degradation, tiny fits,
-one process, < 60 s) writes only into ``--out``; the tests run it.
+one worker process, < 60 s) writes only into ``--out``; the tests run it. The glyphs are Dask
+tasks (:func:`drskel.batch.run_on_dask`): a local cluster of ``--workers`` processes, or the
+workers of a running scheduler (``--scheduler``).
 
 Needs the ``bench`` extra: ``pip install -e '.[bench]'`` (scikit-image, matplotlib).
 """
@@ -72,12 +74,10 @@ Needs the ``bench`` extra: ``pip install -e '.[bench]'`` (scikit-image, matplotl
 from __future__ import annotations
 
 import argparse
-import concurrent.futures
 import csv
 import dataclasses
 import json
 import logging
-import multiprocessing
 import shutil
 import sys
 import time
@@ -251,13 +251,16 @@ def run_glyph(job: GlyphJob) -> tuple[list[dict], list[dict]]:
     return rows, tiles
 
 
-def init_worker(threads: int, log_level: str) -> None:
-    from drskel.runtime import backend
-
+def configure_logging(log_level: str) -> None:
+    """The log level of a worker (once per process): drskel's own records at WARNING."""
     logging.basicConfig(level=log_level, format="%(levelname)s %(name)s: %(message)s")
-    for name in ("drskel",):
-        logging.getLogger(name).setLevel(logging.WARNING)
-    backend.init("llvm", threads=threads)
+    logging.getLogger("drskel").setLevel(logging.WARNING)
+
+
+def glyph_task(job: GlyphJob, log_level: str) -> tuple[list[dict], list[dict]]:
+    """:func:`run_glyph` as a Dask task."""
+    configure_logging(log_level)
+    return run_glyph(job)
 
 
 def build_jobs(args) -> list[GlyphJob]:
@@ -284,26 +287,26 @@ def build_jobs(args) -> list[GlyphJob]:
     return jobs
 
 
-def run_jobs(jobs: list[GlyphJob], workers: int, threads: int, log_level: str):
+def run_jobs(jobs: list[GlyphJob], workers: int, threads: int, log_level: str, scheduler: str | None = None):
+    """Every job, one Dask task each (:func:`drskel.batch.run_on_dask`): on a local cluster of ``workers``
+    processes with ``threads`` Dr.Jit threads each, or on a running scheduler's workers."""
+    import cloudpickle
+
+    from drskel.batch import dask_client, run_on_dask
+
+    # Sent by value, so that workers without scripts/ on their path (another machine) run it too.
+    cloudpickle.register_pickle_by_value(sys.modules[__name__])
+    # Longest jobs (glyphs with a strength sweep) first, so that the workers finish together.
+    order = sorted(range(len(jobs)), key=lambda i: -len(jobs[i].conditions))
+    done = {}
+    with dask_client(scheduler, workers, threads, dashboard=None) as client:
+        calls = [(jobs[i], log_level) for i in order]
+        for k, result in run_on_dask(client, glyph_task, calls, threads=threads, label="glyph"):
+            done[order[k]] = result
     rows, tiles = [], []
-    if workers == 1:
-        init_worker(threads, log_level)
-        results = map(run_glyph, jobs)
-    else:
-        pool = concurrent.futures.ProcessPoolExecutor(
-            workers, mp_context=multiprocessing.get_context("spawn"), initializer=init_worker,
-            initargs=(threads, log_level))
-        # Longest jobs (glyphs with a strength sweep) first, so that the two workers finish together.
-        order = sorted(range(len(jobs)), key=lambda i: -len(jobs[i].conditions))
-        futures = {pool.submit(run_glyph, jobs[i]): i for i in order}
-        done = {}
-        for future in concurrent.futures.as_completed(futures):
-            done[futures[future]] = future.result()
-        pool.shutdown()
-        results = (done[i] for i in range(len(jobs)))
-    for job_rows, job_tiles in results:
-        rows += job_rows
-        tiles += job_tiles
+    for i in range(len(jobs)):
+        rows += done[i][0]
+        tiles += done[i][1]
     return rows, tiles
 
 
@@ -472,7 +475,7 @@ def main(argv: list[str] | None = None) -> int:
 
     fonts = Path(matplotlib.get_data_path()) / "fonts" / "ttf"
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--quick", action="store_true", help="2 glyphs, 1 degradation, tiny fits, 1 process (smoke test)")
+    parser.add_argument("--quick", action="store_true", help="2 glyphs, 1 degradation, tiny fits, 1 worker process (smoke test)")
     parser.add_argument("--sans", type=Path, default=fonts / "DejaVuSans.ttf", help="the sans-serif font")
     parser.add_argument("--serif", type=Path, default=fonts / "DejaVuSerif.ttf", help="the serif font")
     parser.add_argument("--glyphs", default=None, help=f"characters of each font (default: {GLYPHS.replace('%', '%%')})")
@@ -484,7 +487,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--min-area", type=float, default=50.0, help="isolated ink blobs below this area (px²) are removed")
     parser.add_argument("--fit", nargs="*", default=[], metavar="FIELD=VALUE", help="FitConfig overrides of the glyph preset")
     parser.add_argument("--skeleton", nargs="*", default=[], metavar="FIELD=VALUE", help="SkeletonConfig overrides")
-    parser.add_argument("--workers", type=int, default=2)
+    parser.add_argument("--workers", type=int, default=2, help="worker processes of the local Dask cluster")
+    parser.add_argument("--scheduler", default=None, metavar="ADDRESS",
+                        help="run on a running Dask scheduler (address or scheduler file) instead of a local cluster")
     parser.add_argument("--threads", type=int, default=1, help="Dr.Jit threads per worker")
     parser.add_argument("--seed", type=int, default=0, help="base seed of the degradations")
     parser.add_argument("--out", type=Path, default=ROOT / "out" / "glyph_bench")
@@ -510,7 +515,7 @@ def main(argv: list[str] | None = None) -> int:
     conditions = sum(len(j.conditions) for j in jobs)
     log.info("%d glyphs, %d conditions, %d workers x %d threads", len(jobs), conditions, args.workers, args.threads)
     tic = time.perf_counter()
-    rows, tiles = run_jobs(jobs, args.workers, args.threads, args.log_level)
+    rows, tiles = run_jobs(jobs, args.workers, args.threads, args.log_level, args.scheduler)
     wall = time.perf_counter() - tic
 
     args.out.mkdir(parents=True, exist_ok=True)

@@ -5,9 +5,10 @@ rows and methods and call :func:`run_table`; this module fits, extracts, measure
 
 A *method* is a fit configuration (overrides of the table's base :class:`FitConfig`) plus a
 skeleton configuration; methods with the same fit share one fit (e.g. "No uniform resampling"
-reuses the "Ours" field). Runs go to a pool of worker processes, each with its own Dr.Jit
-backend (``--jobs`` processes x ``--threads`` threads), so a run's wall time is that of one
-worker on ``--threads`` cores.
+reuses the "Ours" field). Runs are Dask tasks (:func:`drskel.batch.run_on_dask`): on a local
+cluster of ``--jobs`` worker processes, each with its own Dr.Jit backend of ``--threads``
+threads, so a run's wall time is that of one worker on ``--threads`` cores; or on the workers of
+a running scheduler (``--scheduler``).
 """
 
 from __future__ import annotations
@@ -19,10 +20,9 @@ import hashlib
 import json
 import logging
 import math
-import multiprocessing
 import os
+import sys
 import time
-from concurrent.futures import ProcessPoolExecutor, as_completed
 from pathlib import Path
 from typing import Callable
 
@@ -102,14 +102,6 @@ class Table:
     spacing: float  # dense sampling step of a skeleton for its distances, input units
     render_method: str | None = None  # skeletons of this method are rendered, one image per row
     fields: Path | None = None  # the fit cache: each fit's field is kept here and reused (see cached_fit)
-
-
-def _worker_init(threads: int) -> None:
-    import drskel  # noqa: F401  (chooses the libLLVM first)
-    from drskel.runtime import backend
-
-    logging.basicConfig(level=logging.WARNING)
-    backend.init("llvm", threads)
 
 
 def _distances(points: np.ndarray, truth: np.ndarray, diagonal: float, prefix: str) -> dict:
@@ -251,7 +243,7 @@ def groups(methods: tuple) -> list[tuple]:
     return [tuple(group) for group in out.values()]
 
 
-def run_table(table: Table, jobs: int, threads: int) -> list[dict]:
+def run_table(table: Table, jobs: int, threads: int, scheduler: str | None = None) -> list[dict]:
     """Every (row, method) of ``table``; writes ``<out>/<name>.csv`` and the renders; returns the records.
 
     Each finished run is appended to ``<out>/<name>.partial.csv`` at once; a later call skips the
@@ -270,18 +262,24 @@ def run_table(table: Table, jobs: int, threads: int) -> list[dict]:
              and any((row.name, method.name) not in done for method in group)]
     tasks.sort(key=lambda task: task[1][0].kind == "neural")  # the quick baselines first (a stable sort)
     tic = time.perf_counter()
-    # spawned, not forked: a fork would copy the parent's Dr.Jit state and threads
-    with ProcessPoolExecutor(jobs, multiprocessing.get_context("spawn"), _worker_init, (threads,)) as pool:
-        futures = [pool.submit(_run_group, table, row, group, render_dir) for row, group in tasks]
-        for future in as_completed(futures):
-            for record in future.result():
+    import cloudpickle
+
+    from drskel.batch import dask_client, run_on_dask
+
+    # Sent by value, so that workers without scripts/ on their path (another machine) run it too.
+    cloudpickle.register_pickle_by_value(sys.modules[__name__])
+    bare = dataclasses.replace(table, rows=())  # each task gets its own row, not every row's cloud
+    with dask_client(scheduler, jobs, threads, dashboard=None) as client:
+        calls = [(bare, row, group, render_dir) for row, group in tasks]
+        for _, group_records in run_on_dask(client, _run_group, calls, threads=threads, label=table.name):
+            for record in group_records:
                 records.append(record)
                 write_csv(partial, records)
                 print(f"{record['row']:>14s}  {record['method']:<22s} cand HD {_fmt(record.get('cand_hd'))}  "
                       f"skel HD {_fmt(record.get('skel_hd'))}  Betti ({record.get('b0')}, {record.get('b1')})  "
                       f"{record['wall_s']:.1f}s", flush=True)
-    print(f"{table.name}: {len(records)} runs in {time.perf_counter() - tic:.0f} s wall "
-          f"({jobs} processes x {threads} threads, {os.cpu_count()} cores)")
+    where = f"scheduler {scheduler}" if scheduler else f"{jobs} processes x {threads} threads, {os.cpu_count()} cores"
+    print(f"{table.name}: {len(records)} runs in {time.perf_counter() - tic:.0f} s wall ({where})")
     records = in_table_order(table, records)
     write_csv(table.out / f"{table.name}.csv", records)
     partial.unlink()
@@ -380,7 +378,9 @@ def argument_parser(doc: str, quick_help: str, rows: tuple | None = None) -> arg
     parser.add_argument("--out", type=Path, default=None, help="output folder (default: docs/benchmarks)")
     parser.add_argument("--report-only", action="store_true",
                         help="rebuild the markdown (and figure) from the CSV of an earlier run; run nothing")
-    parser.add_argument("--jobs", type=int, default=2, help="worker processes")
+    parser.add_argument("--jobs", type=int, default=2, help="worker processes of the local Dask cluster")
+    parser.add_argument("--scheduler", default=None, metavar="ADDRESS",
+                        help="run on a running Dask scheduler (address or scheduler file) instead of a local cluster")
     parser.add_argument("--threads", type=int, default=1, help="Dr.Jit threads per worker")
     parser.add_argument("--rows", nargs="*", default=None, choices=rows, help="only these rows")
     parser.add_argument("--fields", type=Path, default=None,
@@ -396,7 +396,7 @@ def records_of(table: Table, args) -> list[dict]:
     if args.report_only:
         full = table.out / f"{table.name}.csv"
         return in_table_order(table, read_csv(full if full.exists() else table.out / f"{table.name}.partial.csv"))
-    return run_table(table, args.jobs, args.threads)
+    return run_table(table, args.jobs, args.threads, args.scheduler)
 
 
 def skeleton_sections(records: list[dict], methods: list[str], truth_betti, keys: list[str], notes: str,
