@@ -694,7 +694,7 @@ def run_batch(
     specs = expand_inputs(inputs)
     if not specs:
         raise InputError(f"no input shapes in {', '.join(map(str, inputs))}")
-    out = Path(out_dir)
+    out = Path(out_dir).resolve()  # the workers may run elsewhere: no path relative to this process' folder
     out.mkdir(parents=True, exist_ok=True)
     for folder in clean_partials(out):
         log.info("removed %s, left by an interrupted run", folder)
