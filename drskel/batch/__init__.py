@@ -780,9 +780,3 @@ def _run(todo, request, out, results, progress, report, report_every, total, sch
                 report()
                 last_report = time.perf_counter()
     return link
-
-
-if __name__ == "__main__":
-    from drskel.cli.batch import main
-
-    sys.exit(main())
