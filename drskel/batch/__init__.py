@@ -387,18 +387,6 @@ def _replace_folder(partial: Path, final: Path) -> None:
         shutil.rmtree(old, ignore_errors=True)
 
 
-#: Mitsuba 3.9.1's ``Bitmap.write`` (the renders' EXR and PNG files) never returns when Dr.Jit's pool has
-#: fewer than two threads (measured: a 64 x 64 EXR hangs with ``set_thread_count(1)`` and ``(0)``, takes
-#: 0.02 s with 3), so a shape with renders gets at least this many.
-MIN_RENDER_THREADS = 2
-
-
-def _render_threads(request: Request) -> int:
-    if request.render and request.threads < MIN_RENDER_THREADS:
-        return MIN_RENDER_THREADS
-    return request.threads
-
-
 def run_shape(path: str, name: str, request: Request, out_dir: str) -> ShapeResult:
     """One shape, on a Dask worker: its outputs written into ``out_dir/<name>`` (atomically, as a folder).
 
@@ -412,7 +400,7 @@ def run_shape(path: str, name: str, request: Request, out_dir: str) -> ShapeResu
     partial = out / f".{name}{PARTIAL}{uuid.uuid4().hex[:8]}"
     with _captured_logs() as logs:
         try:
-            with worker_backend(request.backend, _render_threads(request)) as active:
+            with worker_backend(request.backend, request.threads) as active:
                 digest = file_digest(path)
                 loading = FitConfig(**request.fit)  # mesh_samples and seed are the same in every preset
                 shape = load_input(path, request.outline, loading.mesh_samples, loading.seed)
