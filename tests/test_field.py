@@ -83,7 +83,7 @@ def test_save_and_load_round_trip(tmp_path):
 def test_load_rejects_other_files(tmp_path):
     path = tmp_path / "other.npz"
     np.savez(path, x=np.zeros(3))
-    with pytest.raises(ValueError, match="not a drskel field file"):
+    with pytest.raises(ValueError, match=r"other\.npz: an \.npz of arrays x, not a drskel field"):
         field.load_field(path)
 
 

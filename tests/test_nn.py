@@ -265,5 +265,5 @@ def test_a_checkpoint_of_another_network_is_refused(tmp_path):
     with pytest.raises(InputError, match="buffer 'f' has 3 values"):
         run_adam(buffers, loss, 4, lambda s: 1e-3, ("lse", "fit"), np.random.default_rng(0), resume=bad)
     (tmp_path / "junk.npz").write_bytes(b"not a zip")
-    with pytest.raises(InputError, match="not a drskel checkpoint"):
+    with pytest.raises(InputError, match=r"junk\.npz: not an \.npz archive .*expected checkpoint\.npz"):
         Checkpoint.load(tmp_path / "junk.npz")

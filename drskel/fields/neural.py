@@ -164,10 +164,11 @@ class NeuralField:
         return _coop_layers(self)
 
     def save(self, path: str | Path, extra: dict | None = None) -> None:
-        """Write ``field.npz``: parameters, architecture and normalisation."""
+        """Write ``field.npz``: parameters, architecture and normalisation (and ``extra`` in its meta, e.g.
+        ``partial`` = {"step", "steps"} for the field of an interrupted fit)."""
         from drskel.io.files import atomic_write
 
-        meta = {"spec": dataclasses.asdict(self.spec), "format": "drskel-field-1"}
+        meta = {"spec": dataclasses.asdict(self.spec), "format": FIELD_FORMAT}
         if self.normalization is not None:
             meta["normalization"] = self.normalization.to_dict()
         meta.update(extra or {})
@@ -175,21 +176,49 @@ class NeuralField:
             np.savez(f, params=self.params, meta=np.array(json.dumps(meta)))
 
 
+FIELD_FORMAT = "drskel-field-1"
+
+
 def load_field(path: str | Path) -> NeuralField:
-    """Read a ``field.npz`` written by :meth:`NeuralField.save` (``python -m drskel.fit``)."""
+    """Read a ``field.npz`` written by :meth:`NeuralField.save` (``python -m drskel.fit``).
+
+    Every way the file can be wrong (not an archive, truncated, another kind of ``.npz``, another format version,
+    an unknown architecture key, parameters that do not fit the architecture) raises :class:`InputError` naming
+    the file and what was expected. A field saved by an interrupted fit (``meta["partial"]``) loads with a warning.
+    """
+    from drskel.io.npz import read_npz, require_format
+
     path = Path(path)
+    expected = "field.npz written by python -m drskel.fit"
+    arrays, meta = read_npz(path, expected)
+    require_format(path, arrays, meta, (FIELD_FORMAT,), expected)
+    spec = meta.get("spec")
+    if not isinstance(spec, dict):
+        raise InputError(f"{path}: its meta has no architecture ('spec'); expected {expected}")
+    known = {f.name for f in dataclasses.fields(FieldSpec)}
+    if set(spec) - known:
+        raise InputError(f"{path}: unknown architecture key(s) {sorted(set(spec) - known)} (known: {sorted(known)}); "
+                         f"expected {expected}, written by this version")
     try:
-        with np.load(path, allow_pickle=False) as data:
-            params = np.asarray(data["params"], np.float64)
-            meta = json.loads(str(data["meta"]))
-    except (OSError, KeyError, ValueError) as error:
-        raise InputError(
-            f"{path}: not a drskel field file ({error}); expected field.npz written by python -m drskel.fit"
-        ) from None
-    norm = meta.get("normalization")
-    return NeuralField(
-        FieldSpec(**meta["spec"]), params, Normalization.from_dict(norm) if norm is not None else None
-    )
+        spec = FieldSpec(**spec)
+    except (TypeError, ValueError) as error:
+        raise InputError(f"{path}: bad architecture {spec} ({error}); expected {expected}") from None
+    params = arrays.get("params")
+    if params is None or params.shape != (spec.param_count,) or not np.issubdtype(params.dtype, np.floating):
+        found = "none" if params is None else f"{params.dtype} of shape {params.shape}"
+        raise InputError(f"{path}: parameters {found}, but its {spec.width} x {spec.depth} {spec.activation} "
+                         f"network has {spec.param_count} floats; expected {expected}")
+    try:
+        norm = meta.get("normalization")
+        norm = Normalization.from_dict(norm) if norm is not None else None
+    except (TypeError, KeyError, ValueError) as error:
+        raise InputError(f"{path}: bad normalization {meta.get('normalization')} ({error}); expected {expected}") from None
+    partial = meta.get("partial")
+    if partial:
+        log.warning("%s is the field of an interrupted fit (step %s of %s), not a finished one; resume it with "
+                    "python -m drskel.fit --resume %s", path, partial.get("step"), partial.get("steps"),
+                    path.with_name("checkpoint.npz"))
+    return NeuralField(spec, np.asarray(params, np.float64), norm)
 
 
 _COOP_CACHE: dict = {}

@@ -67,6 +67,8 @@ class Checkpoint:
     meta : dict
         What the fit was (JSON): set by the caller (e.g. the resolved configuration and the input's hash) so
         that a resume can check it continues the same fit.
+    source : str
+        The file it was read from ("" for one made in memory), for messages.
     """
 
     step: int
@@ -75,6 +77,7 @@ class Checkpoint:
     rng_state: dict
     history: np.ndarray
     meta: dict = dataclasses.field(default_factory=dict)
+    source: str = ""
 
     def save(self, path: str | Path) -> None:
         arrays = {"step": self.step, "rng_state": np.array(json.dumps(self.rng_state)), "history": self.history,
@@ -87,27 +90,53 @@ class Checkpoint:
 
     @staticmethod
     def load(path: str | Path) -> "Checkpoint":
-        """Read a checkpoint (also the single-buffer files of drskel-checkpoint-1, buffer ``params``)."""
+        """Read a checkpoint (also the single-buffer files of drskel-checkpoint-1, buffer ``params``).
+
+        The file is checked whole: an archive, of this format, every buffer with its Adam state of the same
+        size, a history of ``step`` rows, a generator state; else :class:`InputError` naming the file and what
+        was expected. The loaded checkpoint's ``source`` is ``path``.
+        """
+        from drskel.io.npz import read_npz, require_format
+
+        expected = "checkpoint.npz written by an interrupted python -m drskel.fit"
+        arrays, meta = read_npz(path, expected)
+
+        def bad(what: str) -> InputError:
+            return InputError(f"{path}: {what}; expected {expected}")
+
+        kinds = ("params", "adam_t", "adam_m", "adam_v")
+        if meta is None and {*kinds, "step"} <= set(arrays):  # drskel-checkpoint-1: one buffer, keys without names
+            meta, names, keys = {}, ["params"], {"params": {kind: kind for kind in kinds}}
+        else:
+            require_format(path, arrays, meta, (CHECKPOINT_FORMAT,), expected)
+            meta = dict(meta)
+            names = meta.pop("buffers", None)
+            meta.pop("format", None)
+            if not isinstance(names, list) or not names:
+                raise bad("its meta lists no parameter buffers")
+            keys = {n: {kind: f"{kind}.{n}" for kind in kinds} for n in names}
+        missing = [key for name in names for key in keys[name].values() if key not in arrays]
+        missing += [key for key in ("step", "rng_state", "history") if key not in arrays]
+        if missing:
+            raise bad(f"arrays {missing} are missing")
+        params, adam = {}, {}
+        for name in names:
+            values, t, m, v = (arrays[keys[name][kind]] for kind in kinds)
+            if values.ndim != 1 or m.shape != values.shape or v.shape != values.shape or t.shape != ():
+                raise bad(f"buffer {name!r} has {values.shape} values but Adam moments {m.shape} and {v.shape}")
+            params[name], adam[name] = values, (int(t), m, v)
+        step, history = arrays["step"], arrays["history"]
+        if step.shape != () or not np.issubdtype(step.dtype, np.integer) or int(step) < 0:
+            raise bad(f"step {step!r} is not a step count")
+        if history.ndim != 2 or len(history) != int(step):
+            raise bad(f"its history has shape {history.shape}, not one row per step done ({int(step)})")
         try:
-            with np.load(path, allow_pickle=False) as data:
-                if "meta" in data.files:
-                    meta = json.loads(str(data["meta"]))
-                    names = meta.pop("buffers")
-                    meta.pop("format", None)
-                    params = {n: np.asarray(data[f"params.{n}"]) for n in names}
-                    adam = {n: (int(data[f"adam_t.{n}"]), np.asarray(data[f"adam_m.{n}"]), np.asarray(data[f"adam_v.{n}"]))
-                            for n in names}
-                else:
-                    meta = {}
-                    params = {"params": np.asarray(data["params"])}
-                    adam = {"params": (int(data["adam_t"]), np.asarray(data["adam_m"]), np.asarray(data["adam_v"]))}
-                return Checkpoint(int(data["step"]), params, adam, json.loads(str(data["rng_state"])),
-                                  np.asarray(data["history"]), meta)
-        except (OSError, KeyError, ValueError, EOFError) as error:
-            raise InputError(
-                f"{path}: not a drskel checkpoint ({type(error).__name__}: {error}); expected checkpoint.npz "
-                "written by an interrupted fit"
-            ) from None
+            rng_state = json.loads(str(arrays["rng_state"]))
+        except ValueError:
+            rng_state = None
+        if not isinstance(rng_state, dict) or "bit_generator" not in rng_state:
+            raise bad("its random generator state is unreadable")
+        return Checkpoint(int(step), params, adam, rng_state, history, meta, str(path))
 
 
 @dataclasses.dataclass(frozen=True)
