@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import csv
 import dataclasses
+import hashlib
 import io
 import logging
 import time
@@ -27,7 +28,7 @@ from drskel.config import (
     write_config,
 )
 from drskel.errors import InputError
-from drskel.fit.train import COLUMNS, Checkpoint, FitResult, fit_field
+from drskel.fit.train import COLUMNS, Checkpoint, FitResult, fit_field, spec_of
 from drskel.io.clouds import (
     CLOUD_EXTENSIONS,
     MESH_EXTENSIONS,
@@ -46,6 +47,7 @@ from drskel.io.outlines import (
     outline_cloud,
     rasterize,
 )
+from drskel.io.run_folder import RunFolder, signals_deferred
 from drskel.runtime import backend
 from drskel.skeleton.extract import Skeleton, extract_skeleton, write_skeleton
 from drskel.skeleton.meshing import SkeletalMesh
@@ -198,19 +200,19 @@ def write_slices(out: Path, field, image_shape: tuple[int, int] | None = None) -
     try:
         write_previews(out / "previews", stack)
     except ImportError as error:
-        log.info("no PNG previews of the slices: %s", error)
+        log.warning("no PNG previews of the slices: %s", error)
 
 
 def write_figures(out: Path, field, unit_cloud: PointCloud, skeleton: Skeleton | None, history: np.ndarray) -> None:
     """``losses.png`` and, in 3D, ``renders/``: the surface from three views, the skeleton inside the
     semi-transparent surface, the input points, and ``sheet.png`` (input | surface | skeleton | |grad u| slice).
 
-    Without matplotlib the two plots are skipped (logged); the renders need only Mitsuba.
+    Without matplotlib (a dependency: a broken install) the two plots are skipped with a warning; the renders need only Mitsuba.
     """
     try:
         plot_losses(out / "losses.png", history)
     except ImportError as error:
-        log.info("no losses.png: %s", error)
+        log.warning("no losses.png: %s", error)
     if unit_cloud.dim != 3:
         return
     folder = out / "renders"
@@ -228,7 +230,7 @@ def write_figures(out: Path, field, unit_cloud: PointCloud, skeleton: Skeleton |
     try:
         comparison_sheet(out / "sheet.png", points, surface, inside, grad_norm)
     except ImportError as error:
-        log.info("no sheet.png: %s", error)
+        log.warning("no sheet.png: %s", error)
 
 
 def pipeline(
@@ -242,6 +244,7 @@ def pipeline(
     callback: Callable[[int, dict], None] | None = None,
     resume: Checkpoint | None = None,
     outline_config: OutlineConfig = OutlineConfig(),
+    meta: dict | None = None,
 ) -> PipelineResult:
     """Run the pipeline on a file, an oriented point cloud or a 2D outline (input units).
 
@@ -254,11 +257,16 @@ def pipeline(
         (:func:`drskel.config.default_preset`: ``glyph`` in 2D, ``fast`` in 3D).
     skeleton_config : SkeletonConfig, optional
         How the skeleton is extracted; default: that preset's skeleton settings.
-    out_dir : path, optional
+    out_dir : path or RunFolder, optional
         Folder for ``field.npz``, ``config.json``, ``losses.csv`` and the skeleton files
         (see :func:`drskel.skeleton.extract.write_skeleton`); nothing is written when None. A 2D
         image or glyph adds ``skeleton.svg`` and ``overlay.png`` and the graph in
         ``skeleton.json``, all in the image's pixel frame (:func:`write_planar_skeleton`).
+        It is checked before anything runs (:class:`InputError` when it is a file, a folder of other
+        files or not writable) and written whole or not at all (:mod:`drskel.io.run_folder`): the
+        outputs go to a staging folder beside it that replaces it at the end. An interrupted fit
+        writes ``config.json``, ``losses.csv``, ``checkpoint.npz`` and a ``field.npz`` marked
+        partial into ``<out_dir>.partial`` instead, and leaves ``out_dir`` as it was.
     fit_only : bool
         Stop after the fit.
     slices : bool
@@ -270,10 +278,70 @@ def pipeline(
     callback : callable, optional
         Per-step progress callback of :func:`drskel.fit.train.fit_field`.
     resume : Checkpoint, optional
-        Continue an interrupted fit.
+        Continue an interrupted fit; it must be of the same input (content hash) and fit configuration
+        (:func:`check_resume`).
     outline_config : OutlineConfig
         How an image becomes an outline (threshold, polarity, smoothing).
+    meta : dict, optional
+        Stored in the checkpoint of an interrupted fit besides the input's hash and the fit
+        configuration (the command line stores its options there).
     """
+    folder = None
+    if out_dir is not None:
+        folder = out_dir if isinstance(out_dir, RunFolder) else RunFolder.prepare(out_dir)
+    try:
+        return _run(source, fit_config, skeleton_config, folder, fit_only, slices, render, callback, resume,
+                    outline_config, meta)
+    except BaseException:
+        if folder is not None:
+            folder.discard()
+        raise
+
+
+def input_digest(cloud: PointCloud) -> str:
+    """SHA-256 of an input cloud's points and normals (float64): what a resumed fit checks it continues."""
+    digest = hashlib.sha256(str(cloud.points.shape).encode())
+    for array in (cloud.points, cloud.normals):
+        digest.update(np.ascontiguousarray(array, dtype=np.float64).tobytes())
+    return digest.hexdigest()
+
+
+def check_resume(resume: Checkpoint, fit_config: FitConfig, digest: str, dim: int) -> None:
+    """Raise :class:`InputError` unless ``resume`` continues a fit of this input (``digest``) and configuration."""
+    name = resume.source or "checkpoint"
+    alone = f"python -m drskel.fit --resume {name} alone restores the interrupted run's input and options"
+    stored = resume.meta.get("input", {}).get("sha256")
+    if stored is not None and stored != digest:
+        raise InputError(
+            f"{name}: was written for another input ({resume.meta['input'].get('source')}, sha256 {stored[:12]}...), "
+            f"this run's input has sha256 {digest[:12]}...; resume with the same input ({alone})"
+        )
+    if resume.step > fit_config.steps:
+        raise InputError(f"{name}: is at step {resume.step}, past this run's --steps {fit_config.steps}; resume with "
+                         f"the interrupted run's --steps ({alone})")
+    fitted = resume.meta.get("fit")
+    if fitted is not None:
+        current = to_dict(fit_config)
+        changed = [key for key in sorted(set(fitted) | set(current)) if fitted.get(key) != current.get(key)]
+        if changed:
+            raise InputError(
+                f"{name}: the interrupted fit ran with {', '.join(f'{k}={fitted.get(k)!r}' for k in changed)}; this "
+                f"run has {', '.join(f'{k}={current.get(k)!r}' for k in changed)}: a resumed fit must keep every fit "
+                f"option ({alone})"
+            )
+    if stored is None or fitted is None:
+        log.warning("%s does not record its input and configuration: cannot check that it continues this fit", name)
+    expected = spec_of(fit_config, dim).param_count
+    found = {key: len(values) for key, values in resume.params.items()}
+    if found != {"params": expected}:
+        raise InputError(
+            f"{name}: holds a network of {found.get('params', found)} parameters, this fit's {fit_config.width} x "
+            f"{fit_config.depth} network has {expected}; resume with the interrupted run's --width and --depth ({alone})"
+        )
+
+
+def _run(source, fit_config, skeleton_config, folder, fit_only, slices, render, callback, resume, outline_config,
+         meta) -> PipelineResult:
     timings = {}
     tic = time.perf_counter()
     # The presets share mesh_samples and seed, so the input reads the same before the preset is known.
@@ -284,52 +352,69 @@ def pipeline(
     fit_config = preset(name) if fit_config is None else fit_config
     skeleton_config = skeleton_preset(name) if skeleton_config is None else skeleton_config
     unit_cloud, normalization = normalize(cloud, fit_config.extent)
+    digest = input_digest(cloud)
+    if resume is not None:
+        check_resume(resume, fit_config, digest, cloud.dim)
     timings["input"] = time.perf_counter() - tic
 
-    fit = fit_field(unit_cloud, fit_config, normalization, callback=callback, resume=resume)
+    meta = {"input": {"source": cloud.source, "sha256": digest}, "fit": to_dict(fit_config), **(meta or {})}
+    fit = fit_field(unit_cloud, fit_config, normalization, callback=callback, resume=resume, meta=meta)
     timings["fit"] = fit.seconds
+    if fit.checkpoint is not None:
+        # Interrupted: keep what resumes it, and stop (no skeleton, slices or figures of a half-trained field).
+        out = None
+        if folder is not None:
+            with signals_deferred():  # a second Ctrl-C must not lose the checkpoint being written
+                _write_fit(folder.path, shape, fit_config, None, outline_config, normalization, fit)
+                fit.checkpoint.save(folder.path / "checkpoint.npz")
+                out = folder.keep_partial(step=fit.checkpoint.step, steps=fit_config.steps)
+            log.warning("fit interrupted at step %d of %d: resumable checkpoint written to %s (%s unchanged)",
+                        fit.checkpoint.step, fit_config.steps, out / "checkpoint.npz", folder.out)
+        return PipelineResult(cloud, normalization, fit, None, out, timings, shape.outline)
     skeleton = None
-    if not fit_only and fit.checkpoint is None:
+    if not fit_only:
         skeleton = extract_skeleton(fit.field, skeleton_config, support=unit_cloud.points)
         timings.update(skeleton.timings)
-
-    out = None
-    if out_dir is not None:
-        out = Path(out_dir)
-        out.mkdir(parents=True, exist_ok=True)
-        be = backend.current()
-        planar = {"outline": to_dict(outline_config)} if shape.outline is not None else {}
-        if shape.image_shape is not None:
-            planar["frame"] = PIXEL_FRAME
-        write_config(
-            out / "config.json",
-            fit=fit_config,
-            skeleton=None if fit_only else skeleton_config,
-            input=cloud.source,
-            **planar,
-            normalization=normalization.to_dict(),
-            backend={"name": be.name, "threads": be.threads, "libllvm": str(be.libllvm) if be.libllvm else None},
-        )
-        write_losses(out / "losses.csv", fit.history)
-        if fit.checkpoint is not None:
-            fit.checkpoint.save(out / "checkpoint.npz")
-            log.warning("fit interrupted: resumable checkpoint written to %s", out / "checkpoint.npz")
-        else:
-            (out / "checkpoint.npz").unlink(missing_ok=True)
-        fit.field.save(out / "field.npz")
-        if slices:
-            tic = time.perf_counter()
-            write_slices(out, fit.field, shape.image_shape)
-            timings["slices"] = time.perf_counter() - tic
-        if render:
-            tic = time.perf_counter()
-            write_figures(out, fit.field, unit_cloud, skeleton, fit.history)
-            timings["render"] = time.perf_counter() - tic
-    result = PipelineResult(cloud, normalization, fit, skeleton, out, timings, shape.outline)
-    if out is not None and skeleton is not None:
+    result = PipelineResult(cloud, normalization, fit, skeleton, None if folder is None else folder.out, timings,
+                            shape.outline)
+    if folder is None:
+        return result
+    out = folder.path
+    _write_fit(out, shape, fit_config, None if fit_only else skeleton_config, outline_config, normalization, fit)
+    if slices:
+        tic = time.perf_counter()
+        write_slices(out, fit.field, shape.image_shape)
+        timings["slices"] = time.perf_counter() - tic
+    if render:
+        tic = time.perf_counter()
+        write_figures(out, fit.field, unit_cloud, skeleton, fit.history)
+        timings["render"] = time.perf_counter() - tic
+    if skeleton is not None:
         summary = write_skeleton(out, skeleton, normalization)
         if cloud.dim == 2:
             tic = time.perf_counter()
             write_planar_skeleton(out, result.skeleton_mesh(), summary, shape.outline, shape.ink)
             timings["planar_figures"] = time.perf_counter() - tic
+    folder.commit(drop_partial=resume is not None)
     return result
+
+
+def _write_fit(out: Path, shape: ShapeInput, fit_config: FitConfig, skeleton_config: SkeletonConfig | None,
+               outline_config: OutlineConfig, normalization: Normalization, fit: FitResult) -> None:
+    """``config.json``, ``losses.csv`` and ``field.npz`` (marked ``partial`` when the fit was interrupted)."""
+    be = backend.current()
+    planar = {"outline": to_dict(outline_config)} if shape.outline is not None else {}
+    if shape.image_shape is not None:
+        planar["frame"] = PIXEL_FRAME
+    write_config(
+        out / "config.json",
+        fit=fit_config,
+        skeleton=skeleton_config,
+        input=shape.cloud.source,
+        **planar,
+        normalization=normalization.to_dict(),
+        backend={"name": be.name, "threads": be.threads, "libllvm": str(be.libllvm) if be.libllvm else None},
+    )
+    write_losses(out / "losses.csv", fit.history)
+    partial = None if fit.checkpoint is None else {"partial": {"step": fit.checkpoint.step, "steps": fit_config.steps}}
+    fit.field.save(out / "field.npz", extra=partial)

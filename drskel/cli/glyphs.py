@@ -4,7 +4,9 @@ Each character's exact outline (:func:`drskel.io.outlines.font_outline`) runs th
 :func:`drskel.pipeline.pipeline` into ``DIR/<label>/`` (the outputs of ``python -m drskel.fit``,
 label e.g. ``U0067_g``); then ``DIR/sheet.png`` shows every overlay with its counts and
 ``DIR/glyphs.json`` lists them. Every character is checked against the font before any fit.
-Exit codes: 0 done, 1 some glyph failed (listed in glyphs.json), 2 bad arguments or font.
+Everything is written at once at the end (see :mod:`drskel.io.run_folder`).
+Exit codes: 0 done, 1 some glyph failed (listed in glyphs.json), 2 bad arguments or font, 130 interrupted
+(nothing written).
 """
 
 from __future__ import annotations
@@ -42,20 +44,22 @@ def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     # Imported here so that --help works without starting Dr.Jit.
-    import numpy as np
-    from PIL import Image
 
     from drskel.cli.fit import configs_from
     from drskel.config import FitConfig, OutlineConfig, overrides_from, start
     from drskel.errors import InputError
-    from drskel.io.files import write_json
-    from drskel.io.outlines import font_outline, glyph_label
-    from drskel.pipeline import load_input, pipeline
+    from drskel.io.outlines import font_outline
+    from drskel.io.run_folder import RunFolder, interrupt_on_terminate
+    from drskel.pipeline import load_input
     from drskel.runtime.backend import BackendError
-    from drskel.viz.figures2d import contact_sheet
 
+    interrupt_on_terminate()
     chars = _unique(args.chars)
+    out = args.out if args.out is not None else Path("out") / f"{args.font.stem}_glyphs"
+    folder = None
     try:
+        start(args)  # logging first: the input stage's messages must reach the user
+        folder = RunFolder.prepare(out)  # before any work; the glyphs' folders and the sheet move there at the end
         if not chars:
             raise InputError("chars: expected at least one character, got an empty string")
         if args.columns < 1:
@@ -65,12 +69,33 @@ def main(argv: list[str] | None = None) -> int:
         outlines = [font_outline(args.font, c, outline_config.glyph_size, outline_config.glyph_margin) for c in chars]
         shapes = [load_input(outline, outline_config, loading.mesh_samples, loading.seed) for outline in outlines]
         chosen, fit_config, skeleton_config = configs_from(args, 2)
-        start(args)
     except (InputError, ValueError, BackendError) as error:
+        if folder is not None:
+            folder.discard()
         parser.exit(2, f"{parser.prog}: error: {error}\n")
-    out = args.out if args.out is not None else Path("out") / f"{args.font.stem}_glyphs"
-    out.mkdir(parents=True, exist_ok=True)
-    log.info("preset %s: %d glyphs of %s into %s", chosen, len(chars), args.font, out)
+    except KeyboardInterrupt:
+        if folder is not None:
+            folder.discard()
+        return 130
+    try:
+        return _run_glyphs(args, chars, shapes, chosen, fit_config, skeleton_config, outline_config, folder)
+    except KeyboardInterrupt:
+        folder.discard()
+        log.warning("interrupted: nothing written, %s unchanged", out)
+        return 130
+
+
+def _run_glyphs(args, chars, shapes, chosen, fit_config, skeleton_config, outline_config, folder) -> int:
+    import numpy as np
+    from PIL import Image
+
+    from drskel.io.files import write_json
+    from drskel.io.outlines import glyph_label
+    from drskel.pipeline import pipeline
+    from drskel.viz.figures2d import contact_sheet
+
+    out = folder.path
+    log.info("preset %s: %d glyphs of %s into %s", chosen, len(chars), args.font, folder.out)
 
     tiles, rows, failed = [], [], 0
     for char, shape in zip(chars, shapes):
@@ -81,6 +106,8 @@ def main(argv: list[str] | None = None) -> int:
         try:
             result = pipeline(shape, fit_config, skeleton_config, out / label, slices=args.slices, render=args.render,
                               outline_config=outline_config)
+            if result.fit.checkpoint is not None:  # Ctrl-C or SIGTERM in a fit: a set of glyphs is not resumed
+                raise KeyboardInterrupt
         except (ValueError, FloatingPointError) as error:
             failed += 1
             log.error("%s (%r) failed: %s", label, char, error)
@@ -100,7 +127,8 @@ def main(argv: list[str] | None = None) -> int:
     if tiles:
         contact_sheet(out / "sheet.png", tiles, columns=args.columns)
     write_json(out / "glyphs.json", {"font": str(args.font), "preset": chosen, "glyphs": rows})
-    log.info("wrote %s (%d glyphs, %d failed)", out, len(rows), failed)
+    folder.commit()
+    log.info("wrote %s (%d glyphs, %d failed)", folder.out, len(rows), failed)
     return 1 if failed else 0
 
 

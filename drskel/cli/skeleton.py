@@ -1,5 +1,6 @@
 """Command line: ``python -m drskel.skeleton FIELD.npz --out DIR``, the skeleton of a field written by
-``python -m drskel.fit``. Exit codes: 0 done, 2 bad input or arguments."""
+``python -m drskel.fit``. The outputs join what ``--out`` holds, all at once at the end (see
+:mod:`drskel.io.run_folder`). Exit codes: 0 done, 2 bad input or arguments, 130 interrupted (nothing written)."""
 
 from __future__ import annotations
 
@@ -28,14 +29,14 @@ from drskel.viz.figures2d import write_planar_skeleton
 log = logging.getLogger("drskel.skeleton")
 
 
-def _write_planar_field_skeleton(out: Path, field, skeleton: Skeleton, summary: dict) -> None:
+def _write_planar_field_skeleton(out: Path, field, skeleton: Skeleton, summary: dict, source: str) -> None:
     """``skeleton.svg`` and the graph in ``skeleton.json`` of a 2D field's skeleton, in input units.
 
     The outline drawn is the field's zero level set (:func:`drskel.io.outlines.field_outline`):
     the input's outline is not stored with the field.
     """
     norm = field.normalization
-    outline = field_outline(field, source=str(out / "field.npz"))
+    outline = field_outline(field, source=source)
     outline = Outline(tuple(norm.from_unit(contour) for contour in outline.contours), source=outline.source)
     mesh = SkeletalMesh(norm.from_unit(skeleton.mesh.vertices), norm.length_from_unit(skeleton.mesh.radii),
                         skeleton.mesh.edges, skeleton.mesh.triangles)
@@ -60,20 +61,33 @@ def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     from drskel.fields.neural import load_field
+    from drskel.io.run_folder import RunFolder, interrupt_on_terminate
 
+    interrupt_on_terminate()
+    folder = None
+    out = args.out if args.out is not None else args.field.parent
     try:
         overrides = overrides_from(args, SkeletonConfig)
         start(args)
+        # Checked before any work; the new files join what the folder holds (e.g. the fit beside the field).
+        folder = RunFolder.prepare(out, keep=True)
         field = load_field(args.field)
         config = skeleton_preset(args.preset if args.preset is not None else default_preset(field.dim), **overrides)
         skeleton = extract_skeleton(field, config)
+        summary = write_skeleton(folder.path, skeleton, field.normalization)
+        if field.dim == 2:
+            _write_planar_field_skeleton(folder.path, field, skeleton, summary, str(args.field))
+        write_config(folder.path / "skeleton_config.json", skeleton=config, field=str(args.field))
+        folder.commit()
     except (ValueError, BackendError) as error:
+        if folder is not None:
+            folder.discard()
         parser.exit(2, f"{parser.prog}: error: {error}\n")
-    out = args.out if args.out is not None else args.field.parent
-    summary = write_skeleton(out, skeleton, field.normalization)
-    if field.dim == 2:
-        _write_planar_field_skeleton(out, field, skeleton, summary)
-    write_config(out / "skeleton_config.json", skeleton=config, field=str(args.field))
+    except KeyboardInterrupt:
+        if folder is not None:
+            folder.discard()
+        log.warning("interrupted: nothing written, %s unchanged", out)
+        return 130
     log.info("wrote %s", out)
     return 0
 
