@@ -116,13 +116,13 @@ def main(argv: list[str] | None = None) -> int:
     from drskel.fit.train import Checkpoint
     from drskel.io.demo import torus_cloud
     from drskel.io.outlines import font_outline, glyph_label
-    from drskel.io.run_folder import RunFolder, interrupt_on_terminate
+    from drskel.io.run_folder import RunFolder, interrupt_on_terminate, partial_path
     from drskel.nn.loop import Progress
     from drskel.pipeline import load_input, pipeline
     from drskel.runtime.backend import BackendError
 
     interrupt_on_terminate()
-    folder = out = None
+    folder = None
     try:
         resume = None
         if args.resume is not None:
@@ -161,9 +161,9 @@ def main(argv: list[str] | None = None) -> int:
             folder.discard()
         parser.exit(2, f"{parser.prog}: error: {error}\n")
     except KeyboardInterrupt:
-        if folder is not None:
-            folder.discard()
-        log.warning("interrupted outside the fit: nothing written%s", "" if out is None else f", {out} unchanged")
+        log.warning("interrupted: %s", "nothing written" if folder is None else folder.after_interrupt())
+        if folder is not None and folder.state == "partial":
+            log.warning("continue with: python -m drskel.fit --resume %s", partial_path(folder.out) / "checkpoint.npz")
         return 130
     if result.fit.checkpoint is not None:
         # The checkpoint holds every option of the run: --resume alone continues it.

@@ -74,14 +74,12 @@ def main(argv: list[str] | None = None) -> int:
             folder.discard()
         parser.exit(2, f"{parser.prog}: error: {error}\n")
     except KeyboardInterrupt:
-        if folder is not None:
-            folder.discard()
+        log.warning("interrupted: %s", "nothing written" if folder is None else folder.after_interrupt())
         return 130
     try:
         return _run_glyphs(args, chars, shapes, chosen, fit_config, skeleton_config, outline_config, folder)
     except KeyboardInterrupt:
-        folder.discard()
-        log.warning("interrupted: nothing written, %s unchanged", out)
+        log.warning("interrupted: %s", folder.after_interrupt())
         return 130
 
 

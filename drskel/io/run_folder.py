@@ -166,7 +166,20 @@ class RunFolder:
 
     def __init__(self, out: Path, path: Path):
         self.out, self.path = out, path
-        self.done = False
+        self.state = "staging"  # then "committed", "partial" or "discarded"
+
+    @property
+    def done(self) -> bool:
+        return self.state != "staging"
+
+    def after_interrupt(self) -> str:
+        """What an interrupted run left, for its last message (it discards the staging folder)."""
+        self.discard()
+        if self.state == "committed":
+            return f"{self.out} was written completely first"
+        if self.state == "partial":
+            return f"the checkpoint is in {partial_path(self.out)}, {self.out} is unchanged"
+        return f"nothing written, {self.out} unchanged"
 
     @classmethod
     def prepare(cls, out: str | Path, keep: bool = False, what: str = "--out") -> "RunFolder":
@@ -233,7 +246,7 @@ class RunFolder:
         with signals_deferred():
             self._mark(True, **info)
             _replace_folder(self.path, self.out)
-            self.done = True
+            self.state = "committed"
             if drop_partial:
                 shutil.rmtree(partial_path(self.out), ignore_errors=True)
         log.debug("moved %s to %s", self.path, self.out)
@@ -245,14 +258,14 @@ class RunFolder:
         with signals_deferred():
             self._mark(False, **info)
             _replace_folder(self.path, target)
-            self.done = True
+            self.state = "partial"
         return target
 
     def discard(self) -> None:
         """Delete the staging folder (``out`` is left as it was)."""
         if not self.done:
             shutil.rmtree(self.path, ignore_errors=True)
-            self.done = True
+            self.state = "discarded"
 
     def __enter__(self) -> "RunFolder":
         return self
