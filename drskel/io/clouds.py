@@ -39,6 +39,11 @@ logger = logging.getLogger(__name__)
 MIN_POINTS = 100
 """Fewest points :func:`load_point_cloud` accepts: below this no field fit is meaningful."""
 
+AREA_TOLERANCE = 1e-9
+"""A mesh whose total area is below this fraction of its bounding-box diagonal squared is degenerate: float64
+rounding leaves ~1e-16 of it on collinear or collapsed triangles (whose normals are then noise), a thin real
+surface is many orders of magnitude above."""
+
 CLOUD_EXTENSIONS = (".xyz", ".txt", ".npz", ".ply")
 MESH_EXTENSIONS = (".obj", ".off", ".stl", ".ply")
 
@@ -287,22 +292,16 @@ def sample_mesh(
     rng : numpy.random.Generator
         Source of randomness (same state, same samples).
     source : str
-        Named in the error raised when the total area is zero.
+        Named in the error raised when the mesh is degenerate: its total area at most
+        :data:`AREA_TOLERANCE` times its bounding-box diagonal squared.
 
     Returns
     -------
     (numpy.ndarray, numpy.ndarray)
         Points (count, 3) float64 and unit normals (count, 3) float64.
     """
-    corners = np.asarray(vertices, dtype=np.float64)[np.asarray(faces)]
-    cross = np.cross(corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0])
-    double_areas = np.linalg.norm(cross, axis=1)
+    corners, cross, double_areas = _checked_areas(vertices, faces, source)
     total = double_areas.sum()
-    if not total > 0:
-        raise InputError(
-            f"{source}: degenerate mesh, its {len(corners)} triangles have zero total area; "
-            "check the file (collapsed vertices, wrong units)"
-        )
     chosen = rng.choice(len(corners), size=count, p=double_areas / total)
     u, v = rng.random((2, count))
     # Fold the unit square onto the triangle: uniform over the triangle.
@@ -315,6 +314,23 @@ def sample_mesh(
 
 
 # ----------------------------------------------------------------------------- checks
+
+
+def _checked_areas(vertices, faces, source):
+    """Corners (F, 3, 3), cross products and twice the areas of the triangles; InputError when degenerate."""
+    corners = np.asarray(vertices, dtype=np.float64)[np.asarray(faces)]
+    cross = np.cross(corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0])
+    double_areas = np.linalg.norm(cross, axis=1)
+    total = double_areas.sum()
+    used = corners.reshape(-1, 3)
+    diagonal = float(np.linalg.norm(used.max(axis=0) - used.min(axis=0))) if len(used) else 0.0
+    if not total / 2 > AREA_TOLERANCE * diagonal**2:
+        raise InputError(
+            f"{source}: degenerate mesh, its {len(corners)} triangles have a total area of {total / 2:.3g}, "
+            f"{total / 2 / diagonal**2 if diagonal > 0 else 0:.2g} of its bounding-box diagonal squared "
+            f"(below {AREA_TOLERANCE:g}: collinear or collapsed vertices); check the file (wrong units, a broken export)"
+        )
+    return corners, cross, double_areas
 
 
 def _check_cloud_arrays(points, normals, source, row_numbers=None, row_nouns=("row", "rows")):
@@ -669,6 +685,7 @@ def _read_with_trimesh(path: Path, data: bytes, file_type: str) -> _Mesh:
 
 
 def _cloud_from_mesh(mesh: _Mesh, source: str, count: int, rng: np.random.Generator) -> PointCloud:
+    _checked_areas(mesh.vertices, mesh.faces, source)  # before its orientation is judged
     faces = _outward_faces(mesh, source)
     points, normals = sample_mesh(mesh.vertices, faces, count, rng, source)
     logger.info("sampled %d points on %s (%d triangles)", count, source, len(faces))
@@ -676,23 +693,58 @@ def _cloud_from_mesh(mesh: _Mesh, source: str, count: int, rng: np.random.Genera
 
 
 def _outward_faces(mesh: _Mesh, source: str) -> np.ndarray:
-    """The faces, reversed if the mesh is closed, consistently wound and of negative signed volume."""
+    """The faces, wound so that their normals point outward where that can be told.
+
+    A closed, consistently wound mesh is reversed when its signed volume is negative (logged). Any other mesh is
+    accepted with a warning saying what it is: open (boundary edges), non-manifold (edges of more than two
+    faces), inconsistently wound; an open, consistently wound one is reversed too when its signed volume about
+    its centre is clearly negative (a reversed open mesh, e.g. a scan with a hole).
+    """
     # Vertices split by UV seams or STL's per-face storage are merged by position for this test only.
     _, ids = np.unique(mesh.vertices, axis=0, return_inverse=True)
     merged = ids.reshape(-1)[mesh.faces]
     proper = (merged[:, 0] != merged[:, 1]) & (merged[:, 1] != merged[:, 2]) & (merged[:, 2] != merged[:, 0])
     merged = merged[proper]
     tail, head = merged.reshape(-1), np.roll(merged, -1, axis=1).reshape(-1)
-    key, reverse = tail * (ids.max() + 1) + head, head * (ids.max() + 1) + tail
-    # Closed and consistently wound: each directed edge once, and its reverse present.
-    if len(np.unique(key)) != len(key) or not np.all(np.isin(reverse, key)):
-        logger.info("%s is not a closed, consistently wound surface: keeping the stored face orientation", source)
-        return mesh.faces
+    base = ids.max() + 1
+    key, reverse = tail * base + head, head * base + tail
+    undirected = np.minimum(key, reverse)
+    _, uses = np.unique(undirected, return_counts=True)
+    boundary, non_manifold = int(np.count_nonzero(uses == 1)), int(np.count_nonzero(uses > 2))
+    _, directed_uses = np.unique(key, return_counts=True)
+    miswound = int(np.count_nonzero(directed_uses > 1))
     a, b, c = (mesh.vertices[mesh.faces[proper, k]] for k in range(3))
+    centre = (mesh.vertices.min(axis=0) + mesh.vertices.max(axis=0)) / 2
+    a, b, c = a - centre, b - centre, c - centre
     volume = np.einsum("ij,ij->", a, np.cross(b, c)) / 6
-    if volume < 0:
-        logger.info("%s is closed with negative signed volume %.6g: flipping its normals outward", source, volume)
+    if boundary == 0 and non_manifold == 0 and miswound == 0:
+        if volume < 0:
+            logger.info("%s is closed with negative signed volume %.6g: flipping its normals outward", source, volume)
+            return mesh.faces[:, ::-1]
+        return mesh.faces
+    problems = [f"{count} {what}" for count, what in ((boundary, "boundary edges (open)"),
+                (non_manifold, "edges shared by more than two faces (non-manifold)"),
+                (miswound, "edges wound the same way by two faces (inconsistent winding)")) if count]
+    what = f"{source} is not a closed, consistently wound surface ({', '.join(problems)})"
+    if miswound:
+        logger.warning("%s: accepted, each face's normal taken as stored; where faces are wound against their "
+                       "neighbours the fit gets contradictory normals: repair the mesh's orientation (e.g. MeshLab "
+                       "'Re-Orient all faces coherently')", what)
+        return mesh.faces
+    # Consistently wound but open (or non-manifold): the signed volume about the centre still tells inward from
+    # outward unless the surface barely encloses anything (a patch). Scale: a sphere gives +1.15.
+    area = np.linalg.norm(np.cross(b - a, c - a), axis=1).sum() / 2
+    diagonal = float(np.linalg.norm(mesh.vertices.max(axis=0) - mesh.vertices.min(axis=0)))
+    enclosed = volume / (area * diagonal / 6) if area * diagonal > 0 else 0.0
+    if enclosed < -0.1:
+        logger.warning("%s: its faces wind inward (signed volume %.3g about its centre): flipping its normals "
+                       "outward; the fit closes the holes smoothly", what, volume)
         return mesh.faces[:, ::-1]
+    if enclosed > 0.1:
+        logger.warning("%s: accepted with its stored, outward orientation; the fit closes the holes smoothly", what)
+    else:
+        logger.warning("%s: it encloses almost no volume, so inside and outside cannot be told: the normals are "
+                       "taken as stored; if the skeleton comes out outside the shape, reverse the faces", what)
     return mesh.faces
 
 

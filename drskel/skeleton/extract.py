@@ -140,7 +140,8 @@ def extract_skeleton(sdf, config: SkeletonConfig | None = None, support=None) ->
     if len(candidates) == 0:
         raise InputError(
             "no skeletal candidate was found inside the shape: the field has no interior along the sample normals; "
-            "check that the fit converged (losses.csv) or try --criterion depth for an exact SDF"
+            "check that the fit converged (losses.csv) and that the input's normals point outward (a mesh's faces "
+            "wound inward give an inside-out field), or, for an exact SDF, use the skeleton criterion 'depth'"
         )
     bridged = (_timed(timings, "closing", narrow_gap, sdf, samples, config.closing) if config.closing > 0
                else None)
