@@ -133,8 +133,11 @@ def load_image(path, invert: bool = False) -> np.ndarray:
         raise InputError(f"{path}: file not found (working directory {Path.cwd()}); check the path")
     try:
         with Image.open(path) as image:
+            _check_image_size(path, *image.size)  # from the header, before the pixels are decoded
             image.load()
             luminance = _luminance(image)
+    except Image.DecompressionBombError:
+        raise InputError(f"{path}: the image is larger than Pillow opens (a decompression bomb guard); {_TOO_BIG}") from None
     except (UnidentifiedImageError, OSError) as error:
         raise InputError(
             f"{path}: not an image Pillow can read ({error}); give a PNG or JPEG"
@@ -146,6 +149,18 @@ def load_image(path, invert: bool = False) -> np.ndarray:
             f"{path}: blank image, every pixel has the value {luminance.flat[0]:.3g}; give an image with a shape on it"
         )
     return luminance if invert else 1.0 - luminance
+
+
+#: The most pixels an input image may have: the outline stage holds ~200 bytes per pixel (0.9 GB at 2048 x 2048
+#: measured, 12 GB at 8000 x 8000), and the fit samples ``mesh_samples`` points on the outline whatever the resolution.
+MAX_IMAGE_PIXELS = 2048 * 2048
+_TOO_BIG = (f"at most {MAX_IMAGE_PIXELS:,} pixels (2048 x 2048) are read, in about 1 GB of memory: downscale the "
+            "image (a glyph needs ~256 px, the default --glyph-size)")
+
+
+def _check_image_size(path: Path, width: int, height: int) -> None:
+    if width * height > MAX_IMAGE_PIXELS:
+        raise InputError(f"{path}: image of {width} x {height} = {width * height:,} pixels is too large; {_TOO_BIG}")
 
 
 def _luminance(image) -> np.ndarray:
