@@ -29,7 +29,8 @@ from typing import Callable
 import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
-DATA = ROOT.parent / "shared" / "data"
+# The reference inputs; DRSKEL_DATA points elsewhere (the tests give a folder of the same layout that they make).
+DATA = Path(os.environ.get("DRSKEL_DATA") or ROOT.parent / "shared" / "data")
 DOCS = ROOT / "docs"
 
 log = logging.getLogger("tables")

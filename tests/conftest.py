@@ -1,13 +1,16 @@
-"""Shared fixtures: the Dr.Jit backend under test and the reference data folder."""
+"""Shared fixtures: the Dr.Jit backend under test and the data folder the table scripts read."""
 
+import shutil
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 import drskel  # noqa: F401  (chooses the libLLVM before anything imports drjit)
 from drskel.runtime import backend
 
-DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data"
+#: Small inputs shipped with the tests (see tests/data/README.md).
+TEST_DATA = Path(__file__).resolve().parent / "data"
 
 
 def pytest_addoption(parser):
@@ -21,8 +24,19 @@ def active_backend(request):
 
 
 @pytest.fixture(scope="session")
-def data_dir():
-    """../shared/data (reference inputs); tests needing it skip when it is absent."""
-    if not DATA.is_dir():
-        pytest.skip(f"reference data not found at {DATA}")
-    return DATA
+def data_dir(tmp_path_factory):
+    """A folder of the layout of ../shared/data with what the tests read, made here (a fresh clone has no
+    ../shared): ``skel7/skel7_groundtruth.obj`` (shipped in tests/data) and ``torus/dtore_noise0.01.xyz``, a torus
+    of core radius 0.70 (the reference row's) with 10 000 points and positional noise 0.01 along the normals."""
+    from drskel.io.clouds import PointCloud, save_point_cloud
+    from drskel.io.demo import torus_cloud
+
+    folder = tmp_path_factory.mktemp("data")
+    (folder / "skel7").mkdir()
+    shutil.copy(TEST_DATA / "skel7_groundtruth.obj", folder / "skel7")
+    (folder / "torus").mkdir()
+    torus = torus_cloud(major=0.70, minor=0.2, count=10_000, seed=1)
+    noise = np.random.default_rng(2).normal(0.0, 0.01, (len(torus), 1))
+    save_point_cloud(folder / "torus" / "dtore_noise0.01.xyz",
+                     PointCloud(torus.points + noise * torus.normals, torus.normals, "noisy torus"))
+    return folder

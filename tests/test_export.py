@@ -10,7 +10,7 @@ import trimesh
 from drskel.io import files as export
 from drskel.skeleton.selection import Selection
 
-SKEL7 = Path(__file__).resolve().parents[1] / ".." / "shared" / "data" / "skel7" / "skel7_groundtruth.obj"
+SKEL7 = Path(__file__).resolve().parent / "data" / "skel7_groundtruth.obj"  # shipped (tests/data/README.md)
 
 
 def skeleton(dim, rng):
@@ -167,7 +167,6 @@ def test_read_skeleton_obj_reports_bad_lines(tmp_path):
         export.read_skeleton_obj(path)
 
 
-@pytest.mark.skipif(not SKEL7.is_file(), reason="reference data ../shared/data is not available")
 def test_read_the_skel7_ground_truth():
     mesh = export.read_skeleton_obj(SKEL7)
     assert mesh.vertices.shape == (27, 3) and mesh.edges.shape == (21, 2) and mesh.triangles.shape == (8, 3)

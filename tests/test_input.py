@@ -18,7 +18,7 @@ from drskel.io.clouds import (
     save_point_cloud,
 )
 
-DATA = Path(__file__).resolve().parents[1] / ".." / "shared" / "data"
+DATA = Path(__file__).resolve().parent / "data"  # shipped with the tests (data/README.md)
 
 # The unit cube [0, 1]^3 as 6 outward (counter-clockwise from outside) quads.
 CUBE_VERTICES = np.array(
@@ -191,15 +191,56 @@ def test_inward_closed_mesh_is_flipped(tmp_path, caplog):
     assert "flipping its normals" in caplog.text and "inward.obj" in caplog.text
 
 
-def test_open_mesh_keeps_its_winding(tmp_path, caplog):
-    # The cube without its top, wound inward: not closed, so nothing tells outside from inside.
+def test_open_mesh_wound_inward_is_diagnosed_and_flipped(tmp_path, caplog):
+    # The cube without its top, wound inward: open, but its signed volume about its centre still says inward.
     inward_open = [quad[::-1] for quad in CUBE_QUADS if quad != [4, 5, 6, 7]]
     path = write_obj(tmp_path / "open.obj", CUBE_VERTICES, inward_open)
     with caplog.at_level(logging.INFO, logger="drskel.io.clouds"):
         cloud = load_point_cloud(path, mesh_samples=2000)
-    inward = np.einsum("ij,ij->i", cloud.normals, cloud.points - 0.5) < 0
-    assert np.all(inward)
-    assert "not a closed" in caplog.text
+    outward = np.einsum("ij,ij->i", cloud.normals, cloud.points - 0.5) > 0
+    assert np.all(outward)
+    warning = next(r for r in caplog.records if r.levelno == logging.WARNING).getMessage()
+    assert "open.obj is not a closed" in warning and "4 boundary edges (open)" in warning
+    assert "faces wind inward" in warning and "flipping its normals outward" in warning
+
+
+def test_open_mesh_wound_outward_is_accepted_with_a_warning(tmp_path, caplog):
+    path = write_obj(tmp_path / "open.obj", CUBE_VERTICES, [quad for quad in CUBE_QUADS if quad != [4, 5, 6, 7]])
+    with caplog.at_level(logging.WARNING, logger="drskel.io.clouds"):
+        cloud = load_point_cloud(path, mesh_samples=2000)
+    assert np.all(np.einsum("ij,ij->i", cloud.normals, cloud.points - 0.5) > 0)
+    assert "4 boundary edges (open)" in caplog.text and "accepted with its stored, outward orientation" in caplog.text
+
+
+def test_non_manifold_and_miswound_meshes_are_accepted_with_a_warning(tmp_path, caplog):
+    # Two closed cubes sharing an edge-fin: a third quad on the edge (0, 1) makes it non-manifold.
+    fin = np.vstack([CUBE_VERTICES, [[0, -1, 0], [1, -1, 0]]])
+    path = write_obj(tmp_path / "fin.obj", fin, [*CUBE_QUADS, [0, 8, 9, 1]])
+    with caplog.at_level(logging.WARNING, logger="drskel.io.clouds"):
+        load_point_cloud(path, mesh_samples=2000)
+    assert "fin.obj is not a closed" in caplog.text and "shared by more than two faces (non-manifold)" in caplog.text
+    caplog.clear()
+    miswound = [quad[::-1] if k == 0 else quad for k, quad in enumerate(CUBE_QUADS)]
+    path = write_obj(tmp_path / "miswound.obj", CUBE_VERTICES, miswound)
+    with caplog.at_level(logging.WARNING, logger="drskel.io.clouds"):
+        load_point_cloud(path, mesh_samples=2000)
+    assert "(inconsistent winding)" in caplog.text and "repair the mesh's orientation" in caplog.text
+
+
+def test_near_degenerate_mesh_is_rejected_relative_to_its_size(tmp_path):
+    # Collinear vertices at 0.1-spaced coordinates: float64 rounding leaves a total area of ~1e-15 (not 0).
+    line = np.array([[0.1 * k, 0.2 * k, 0.3 * k] for k in range(6)])
+    faces = [[k, k + 1, k + 2] for k in range(4)] + [[0, 2, 5], [1, 3, 5]]
+    corners = line[np.array(faces)]
+    assert np.linalg.norm(np.cross(corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0]), axis=1).sum() > 0
+    path = write_obj(tmp_path / "line.obj", line, faces)
+    with pytest.raises(InputError, match=r"line\.obj: degenerate mesh, its 6 triangles have a total area of .* of its "
+                                         r"bounding-box diagonal squared \(below 1e-09: collinear"):
+        load_point_cloud(path)
+    # The tolerance is relative: the same cube at a micrometre scale reads.
+    tiny = write_obj(tmp_path / "tiny.obj", CUBE_VERTICES * 1e-6, CUBE_QUADS)
+    cloud = load_point_cloud(tiny, mesh_samples=2000)
+    assert np.all(np.abs(cloud.points) <= 1e-6 + 1e-18)
 
 
 def test_obj_polygon_fan(tmp_path):
@@ -489,7 +530,7 @@ def test_empty_mesh(tmp_path):
 def test_degenerate_mesh(tmp_path):
     collinear = np.array([[0.0, 0.0, 0.0], [1.0, 1.0, 1.0], [2.0, 2.0, 2.0], [3.0, 3.0, 3.0]])
     path = write_obj(tmp_path / "flat.obj", collinear, [[0, 1, 2], [1, 2, 3]])
-    with pytest.raises(InputError, match=r"flat\.obj: degenerate mesh.*zero total area"):
+    with pytest.raises(InputError, match=r"flat\.obj: degenerate mesh.*total area of 0,"):
         load_point_cloud(path)
 
 
@@ -510,29 +551,34 @@ def test_malformed_off(tmp_path):
 
 
 def test_reference_torus():
-    path = DATA / "torus" / "dtore_noise0.0.xyz"
-    if not path.exists():
-        pytest.skip(f"{path} absent")
-    cloud = load_point_cloud(path)
-    assert len(cloud) == 10_000 and cloud.dim == 3
+    # The first 500 rows of the reference torus (tab-separated, full precision), shipped in tests/data.
+    cloud = load_point_cloud(DATA / "dtore_noise0.0_500.xyz")
+    assert len(cloud) == 500 and cloud.dim == 3
     np.testing.assert_allclose(np.linalg.norm(cloud.normals, axis=1), 1.0, atol=1e-12)
     # Tube around the circle of radius 0.75 in z = 0: the core lies inward along -n.
     core = np.linalg.norm(cloud.points[:, :2], axis=1)
     assert 0.75 - 0.25 - 1e-6 <= core.min() and core.max() <= 0.75 + 0.25 + 1e-6
 
 
-def test_reference_spot_mesh(caplog):
-    path = DATA / "meshes" / "spot.obj"
-    if not path.exists():
-        pytest.skip(f"{path} absent")
-    trimesh = pytest.importorskip("trimesh")
+def uv_sphere(rings=24, segments=48):
+    """A closed sphere as a UV grid whose seam column and poles are duplicated vertices (as textured OBJs are)."""
+    theta = np.linspace(0, np.pi, rings + 1)
+    phi = np.linspace(0, 2 * np.pi, segments + 1)  # phi = 0 and 2 pi: the seam, two vertices at one place
+    t, p = np.meshgrid(theta, phi, indexing="ij")
+    vertices = np.stack([np.sin(t) * np.cos(p), np.sin(t) * np.sin(p), np.cos(t)], axis=-1).reshape(-1, 3)
+    vertices[np.abs(vertices) < 1e-15] = 0.0  # the poles' copies coincide exactly
+    index = np.arange((rings + 1) * (segments + 1)).reshape(rings + 1, segments + 1)
+    a, b, c, d = index[:-1, :-1], index[1:, :-1], index[1:, 1:], index[:-1, 1:]
+    quads = np.stack([a, b, c, d], axis=-1).reshape(-1, 4)
+    return vertices, [list(q) for q in quads]
+
+
+def test_mesh_with_uv_seams_reads_as_closed(tmp_path, caplog):
+    vertices, quads = uv_sphere()
+    path = write_obj(tmp_path / "seams.obj", vertices, quads)
     with caplog.at_level(logging.INFO, logger="drskel.io.clouds"):
         cloud = load_point_cloud(path, mesh_samples=20_000)
-    assert len(cloud) == 20_000 and "not a closed" not in caplog.text
-    mesh = trimesh.load(path, process=False)
-    welded = trimesh.Trimesh(mesh.vertices, mesh.faces)  # merges the UV-seam duplicates
-    assert welded.is_watertight
-    # Outward normals and area-uniform samples reproduce the enclosed volume.
-    assert volume_from_samples(cloud, welded.area) == pytest.approx(abs(welded.volume), rel=0.03)
-    low, high = welded.bounds
-    assert np.all(cloud.points >= low - 1e-12) and np.all(cloud.points <= high + 1e-12)
+    assert len(cloud) == 20_000 and "not a closed" not in caplog.text and "flipping" not in caplog.text
+    # Outward normals (the grid winds counter-clockwise from outside) and points on the unit sphere.
+    assert np.all(np.einsum("ij,ij->i", cloud.normals, cloud.points) > 0.99)
+    np.testing.assert_allclose(np.linalg.norm(cloud.points, axis=1), 1.0, atol=0.01)
