@@ -365,7 +365,7 @@ def import_pyplot():
     try:
         import matplotlib
     except ImportError as error:
-        raise ImportError("the PNG figures need matplotlib: pip install matplotlib (or drskel[plots])") from error
+        raise ImportError("the PNG figures need matplotlib, a dependency of drskel: pip install matplotlib") from error
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
