@@ -207,7 +207,8 @@ def write_figures(out: Path, field, unit_cloud: PointCloud, skeleton: Skeleton |
     """``losses.png`` and, in 3D, ``renders/``: the surface from three views, the skeleton inside the
     semi-transparent surface, the input points, and ``sheet.png`` (input | surface | skeleton | |grad u| slice).
 
-    Without matplotlib (a dependency: a broken install) the two plots are skipped with a warning; the renders need only Mitsuba.
+    Without matplotlib (a dependency: a broken install) the two plots are skipped with a warning; the renders
+    need only Mitsuba.
     """
     try:
         plot_losses(out / "losses.png", history)

@@ -175,14 +175,19 @@ def interrupt_when_fitting(process, sig):
 
     reader = threading.Thread(target=read, daemon=True)
     reader.start()
-    deadline = time.monotonic() + 120
-    while not any(line.startswith("step ") for line in lines):
-        assert process.poll() is None and time.monotonic() < deadline, "".join(lines)
-        time.sleep(0.05)
-    process.send_signal(sig)
-    tic = time.monotonic()
-    process.wait(timeout=120)
-    seconds = time.monotonic() - tic
+    try:
+        deadline = time.monotonic() + 120
+        while not any(line.startswith("step ") for line in lines):
+            assert process.poll() is None and time.monotonic() < deadline, "".join(lines)
+            time.sleep(0.05)
+        process.send_signal(sig)
+        tic = time.monotonic()
+        process.wait(timeout=60)
+        seconds = time.monotonic() - tic
+    finally:
+        if process.poll() is None:  # never leave a run behind, whatever failed
+            process.kill()
+            process.wait()
     reader.join(timeout=10)
     return "".join(lines), seconds
 
@@ -313,7 +318,12 @@ def test_killed_at_random_points_the_folder_is_the_old_or_the_new_complete_resul
         time.sleep(rng.uniform(0.2, 1.5) * duration)  # from the start-up to past the end
         if process.poll() is None:
             process.send_signal(sig)
-        process.communicate(timeout=120)
+        try:
+            process.communicate(timeout=120)
+        finally:
+            if process.poll() is None:
+                process.kill()
+                process.communicate()
         after = snapshot(out)
         became_new = after != before
         seen.append((signal.Signals(sig).name, process.returncode, "new" if became_new else "old"))
