@@ -11,6 +11,7 @@ import dataclasses
 import hashlib
 import io
 import logging
+import shutil
 import time
 from pathlib import Path
 from typing import Callable
@@ -267,7 +268,9 @@ def pipeline(
         files or not writable) and written whole or not at all (:mod:`drskel.io.run_folder`): the
         outputs go to a staging folder beside it that replaces it at the end. An interrupted fit
         writes ``config.json``, ``losses.csv``, ``checkpoint.npz`` and a ``field.npz`` marked
-        partial into ``<out_dir>.partial`` instead, and leaves ``out_dir`` as it was.
+        partial into ``<out_dir>.partial`` instead, and leaves ``out_dir`` as it was; interrupted
+        after the fit (KeyboardInterrupt, re-raised), it keeps the fitted field there with a
+        checkpoint at the last step, from which a resume goes straight on to the skeleton.
     fit_only : bool
         Stop after the fit.
     slices : bool
@@ -365,13 +368,44 @@ def _run(source, fit_config, skeleton_config, folder, fit_only, slices, render, 
         # Interrupted: keep what resumes it, and stop (no skeleton, slices or figures of a half-trained field).
         out = None
         if folder is not None:
-            with signals_deferred():  # a second Ctrl-C must not lose the checkpoint being written
-                _write_fit(folder.path, shape, fit_config, None, outline_config, normalization, fit)
-                fit.checkpoint.save(folder.path / "checkpoint.npz")
-                out = folder.keep_partial(step=fit.checkpoint.step, steps=fit_config.steps)
+            out = _keep(folder, shape, fit_config, outline_config, normalization, fit, fit.checkpoint)
             log.warning("fit interrupted at step %d of %d: resumable checkpoint written to %s (%s unchanged)",
                         fit.checkpoint.step, fit_config.steps, out / "checkpoint.npz", folder.out)
         return PipelineResult(cloud, normalization, fit, None, out, timings, shape.outline)
+    try:
+        return _finish(shape, unit_cloud, normalization, fit, fit_config, skeleton_config, outline_config, folder,
+                       fit_only, slices, render, resume, timings)
+    except KeyboardInterrupt:
+        if folder is not None and not folder.done:
+            # Interrupted after the fit: keep the fitted field and a checkpoint at its last step, from which
+            # --resume goes straight on to the skeleton and the figures.
+            finished = Checkpoint(fit_config.steps, {"params": fit.field.params},
+                                  {"params": (0, np.zeros_like(fit.field.params), np.zeros_like(fit.field.params))},
+                                  np.random.default_rng(fit_config.seed).bit_generator.state, fit.history, meta)
+            out = _keep(folder, shape, fit_config, outline_config, normalization, fit, finished)
+            log.warning("interrupted after the fit: its field and a checkpoint are in %s (%s unchanged)", out,
+                        folder.out)
+        raise
+
+
+def _keep(folder: RunFolder, shape: ShapeInput, fit_config: FitConfig, outline_config: OutlineConfig,
+          normalization: Normalization, fit: FitResult, checkpoint: Checkpoint) -> Path:
+    """Move the fit's files and ``checkpoint`` (only those) to ``<out>.partial``; returns that folder."""
+    with signals_deferred():  # a second Ctrl-C must not lose the checkpoint being written
+        for entry in folder.path.iterdir():  # e.g. slices and renders begun after the fit
+            if entry.is_dir():
+                shutil.rmtree(entry)
+            else:
+                entry.unlink()
+        _write_fit(folder.path, shape, fit_config, None, outline_config, normalization, fit)
+        checkpoint.save(folder.path / "checkpoint.npz")
+        return folder.keep_partial(step=checkpoint.step, steps=fit_config.steps)
+
+
+def _finish(shape, unit_cloud, normalization, fit, fit_config, skeleton_config, outline_config, folder, fit_only,
+            slices, render, resume, timings) -> PipelineResult:
+    """The stages after a complete fit: skeleton, then every output written and moved into place."""
+    cloud = shape.cloud
     skeleton = None
     if not fit_only:
         skeleton = extract_skeleton(fit.field, skeleton_config, support=unit_cloud.points)

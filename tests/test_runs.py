@@ -291,6 +291,37 @@ def test_resumed_fit_gives_the_uninterrupted_weights(tmp_path, torus_file, check
     np.testing.assert_array_equal(params_of(tmp_path / "resumed")[0], params_of(tmp_path / "whole")[0])
 
 
+def test_interrupt_after_the_fit_keeps_the_field_and_resume_goes_on_to_the_skeleton(tmp_path, torus_file,
+                                                                                     monkeypatch):
+    import drskel.pipeline as pipeline_module
+    from drskel.config import FitConfig, SkeletonConfig
+    from drskel.fit.train import Checkpoint
+
+    config = FitConfig(steps=4, batch_surface=256, batch_box=256, learning_points=64)
+    out = tmp_path / "out"
+    extract = pipeline_module.extract_skeleton
+
+    def interrupted(*args, **kwargs):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(pipeline_module, "extract_skeleton", interrupted)
+    with pytest.raises(KeyboardInterrupt):
+        pipeline_module.pipeline(torus_file, config, SkeletonConfig(samples=500), out, slices=False, render=False)
+    partial = partial_path(out)
+    assert not out.exists() and set(os.listdir(partial)) == {"checkpoint.npz", "field.npz", "losses.csv",
+                                                               "config.json", MARKER}
+    params, meta = params_of(partial)
+    assert "partial" not in meta  # the fit was complete
+    checkpoint = Checkpoint.load(partial / "checkpoint.npz")
+    assert checkpoint.step == 4 and len(checkpoint.history) == 4
+    monkeypatch.setattr(pipeline_module, "extract_skeleton", extract)
+    result = pipeline_module.pipeline(torus_file, config, SkeletonConfig(samples=500, repulsion_iterations=3), out,
+                                      slices=False, render=False, resume=checkpoint)
+    assert result.skeleton is not None and is_complete(out) and not partial.exists()
+    np.testing.assert_array_equal(params_of(out)[0], params)
+    assert len((out / "losses.csv").read_text().splitlines()) == 5
+
+
 # ----------------------------------------------------------------------------- killed at random points
 
 
