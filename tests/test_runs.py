@@ -105,6 +105,10 @@ def test_unwritable_out_exits_2_before_the_input_is_read(tmp_path, torus_file):
         assert result.returncode == 2, result.stderr
         assert str(parent) in result.stderr and "cannot create" in result.stderr and "Traceback" not in result.stderr
         assert "oriented points" not in result.stderr
+        from drskel.fields.neural import FieldSpec, NeuralField, init_params
+
+        spec = FieldSpec(width=16, depth=2)
+        NeuralField(spec, init_params(spec)).save(tmp_path / "field.npz")
         result = cli("drskel.skeleton", [tmp_path / "field.npz", "--out", parent / "run"], tmp_path)
         assert result.returncode == 2 and "cannot create" in result.stderr and "Traceback" not in result.stderr
     finally:
@@ -118,11 +122,15 @@ def test_run_folder_refuses_a_folder_of_other_files_and_unwritable_places(tmp_pa
     with pytest.raises(InputError, match=r"mine: holds files that are not a drskel result \(notes\.txt"):
         RunFolder.prepare(tmp_path / "mine")
     assert (tmp_path / "mine" / "notes.txt").read_text() == "x"
-    # Nor is a folder where a field.npz was dropped among other files (the skeleton CLI's default --out).
+    # Nor is a folder where a field.npz was dropped among other files (the skeleton CLI's default --out); a folder
+    # of nothing but drskel's files is one (e.g. a field.npz saved from Python).
     (tmp_path / "mine" / "field.npz").write_text("f")
     with pytest.raises(InputError, match=r"mine: holds files that are not a drskel result"):
         RunFolder.prepare(tmp_path / "mine", keep=True)
     assert sorted(os.listdir(tmp_path)) == ["mine"]
+    (tmp_path / "mine" / "notes.txt").unlink()
+    RunFolder.prepare(tmp_path / "mine", keep=True).commit()
+    assert sorted(os.listdir(tmp_path / "mine")) == ["field.npz", MARKER]
 
     def refuse(*args, **kwargs):
         raise PermissionError(13, "Permission denied")

@@ -69,10 +69,10 @@ def main(argv: list[str] | None = None) -> int:
     try:
         overrides = overrides_from(args, SkeletonConfig)
         start(args)
-        # Checked before any work; the new files join what the folder holds (e.g. the fit beside the field).
-        folder = RunFolder.prepare(out, keep=True)
         field = load_field(args.field)
         config = skeleton_preset(args.preset if args.preset is not None else default_preset(field.dim), **overrides)
+        # Checked before any work; the new files join what the folder holds (e.g. the fit beside the field).
+        folder = RunFolder.prepare(out, keep=True)
         skeleton = extract_skeleton(field, config)
         summary = write_skeleton(folder.path, skeleton, field.normalization)
         if field.dim == 2:

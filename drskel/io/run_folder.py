@@ -139,13 +139,19 @@ def remove_stale_staging(out: Path) -> None:
 
 #: Files that together say a folder is a drskel result written before :data:`MARKER` existed.
 LEGACY_RESULTS = ({"config.json", "field.npz"}, {"glyphs.json"}, {"skeleton.json", "skeleton_config.json"})
+#: What drskel writes into a run folder: a folder holding only these (e.g. a field.npz saved from Python) is one.
+OUTPUT_NAMES = {
+    MARKER, "field.npz", "checkpoint.npz", "config.json", "skeleton_config.json", "losses.csv", "losses.png",
+    "sheet.png", "skeleton.json", "skeleton.ply", "skeleton.obj", "skeleton.svg", "candidates.ply",
+    "surface_samples.ply", "overlay.png", "glyphs.json", "slices", "previews", "renders",
+}
 
 
 def is_result(folder: Path) -> bool:
-    """Whether ``folder`` is empty or a drskel result (its ``run.json``, or the files of an older one): a folder a
-    run may replace as a whole."""
+    """Whether ``folder`` is empty or a drskel result (its ``run.json``, the files of an older one, or only files
+    drskel writes): a folder a run may replace as a whole."""
     names = {entry.name for entry in folder.iterdir()}
-    if not names or any(group <= names for group in LEGACY_RESULTS):
+    if names <= OUTPUT_NAMES or any(group <= names for group in LEGACY_RESULTS):
         return True
     if MARKER in names:
         with contextlib.suppress(OSError, ValueError, AttributeError):
