@@ -11,7 +11,7 @@ from drskel.io import atomic, ply
 from drskel.io import skeleton_files as export
 from drskel.skeleton.selection import Selection
 
-SKEL7 = Path(__file__).resolve().parents[1] / ".." / "shared" / "data" / "skel7" / "skel7_groundtruth.obj"
+SKEL7 = Path(__file__).resolve().parent / "data" / "skel7_groundtruth.obj"  # shipped (tests/data/README.md)
 
 
 def skeleton(dim, rng):
@@ -171,7 +171,6 @@ def test_read_skeleton_obj_reports_bad_lines(tmp_path, text, message):
         export.read_skeleton_obj(path)
 
 
-@pytest.mark.skipif(not SKEL7.is_file(), reason="reference data ../shared/data is not available")
 def test_read_the_skel7_ground_truth():
     mesh = export.read_skeleton_obj(SKEL7)
     assert mesh.vertices.shape == (27, 3) and mesh.edges.shape == (21, 2) and mesh.triangles.shape == (8, 3)

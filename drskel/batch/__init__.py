@@ -392,7 +392,7 @@ def run_shape(path: str, name: str, request: Request, out_dir: str) -> ShapeResu
 
     Never raises for a shape's own failure: returns a ``failed`` :class:`ShapeResult` with the message.
     """
-    from drskel.io.files import write_json
+    from drskel.io.atomic import write_json
     from drskel.pipeline import load_input, pipeline
 
     tic = time.perf_counter()
@@ -482,7 +482,7 @@ def _cell(value) -> str:
 
 def write_csv(path: Path, shapes: Sequence[ShapeResult]) -> None:
     """``batch.csv``: one row a shape, :data:`CSV_COLUMNS`."""
-    from drskel.io.files import atomic_write
+    from drskel.io.atomic import atomic_write
 
     buffer = io.StringIO()
     writer = csv.DictWriter(buffer, CSV_COLUMNS, extrasaction="ignore")
@@ -543,7 +543,7 @@ window.addEventListener("load", () => {
 
 def write_index(path: Path, shapes: Sequence[ShapeResult], title: str = "drskel batch") -> None:
     """``index.html``: one table row a shape with its figures (relative links: it opens from disk), sortable."""
-    from drskel.io.files import atomic_write
+    from drskel.io.atomic import atomic_write
 
     out = path.parent
     head = "".join(f'<th data-column="{c}">{html.escape(c)}</th>' for c in INDEX_COLUMNS) + "<th>figures</th>"
