@@ -174,27 +174,34 @@ def test_input_stage_messages_reach_the_user(tmp_path):
     assert "flipping its normals outward" in result.stderr
 
 
+#: Options of other programs that drskel's messages may name (Dask's worker command, for drskel.batch).
+FOREIGN_FLAGS = {"batch": {"--nthreads", "--scheduler-file"}}
+
+
 def cli_options():
-    from drskel.cli import fit, glyphs, skeleton
+    """The option strings of every command line of drskel (each ``drskel/cli/<name>.py`` with a parser)."""
+    import importlib
 
-    def flags(parser):
-        return {flag for action in parser._actions for flag in action.option_strings}
-
-    return {"fit": flags(fit.build_parser()), "skeleton": flags(skeleton.build_parser()),
-            "glyphs": flags(glyphs.build_parser())}
+    options = {}
+    for path in sorted((ROOT / "drskel" / "cli").glob("*.py")):
+        module = importlib.import_module(f"drskel.cli.{path.stem}")
+        if hasattr(module, "build_parser"):
+            options[path.stem] = {flag for action in module.build_parser()._actions for flag in action.option_strings}
+    return options
 
 
 def test_messages_name_only_flags_that_the_command_has():
-    """A message raised where ``python -m drskel.fit`` runs names only its options (the skeleton CLI's own
-    messages may name the skeleton CLI's)."""
+    """A message names only options of the command it runs under: ``drskel/cli/<name>.py`` and the package
+    ``drskel/<name>/`` those of ``python -m drskel.<name>`` (batch also forwards every drskel.fit option); every
+    other module runs under ``python -m drskel.fit``."""
     options = cli_options()
     wrong = []
     for path in sorted((ROOT / "drskel").rglob("*.py")):
-        allowed = options["fit"]
-        if path.name == "skeleton.py" and path.parent.name == "cli":
-            allowed = options["skeleton"]
-        elif path.name == "glyphs.py" and path.parent.name == "cli":
-            allowed = options["glyphs"]
+        parts = path.relative_to(ROOT / "drskel").parts
+        command = path.stem if parts[0] == "cli" else parts[0] if parts[0] in options and len(parts) > 1 else "fit"
+        allowed = options.get(command, options["fit"]) | FOREIGN_FLAGS.get(command, set())
+        if command == "batch":
+            allowed = allowed | options["fit"]
         for node in ast.walk(ast.parse(path.read_text())):
             if isinstance(node, ast.Constant) and isinstance(node.value, str):
                 for flag in re.findall(r"(?<![\w-])--[a-z][a-z0-9-]*", node.value):
