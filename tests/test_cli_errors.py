@@ -48,7 +48,7 @@ def test_skeleton_command_bad_field_file_exits_2_and_a_bug_does_not(tmp_path, mo
     garbage.write_bytes(b"not a zip archive")
     with pytest.raises(SystemExit) as exit_:
         skeleton_cli.main([str(garbage)])
-    assert exit_.value.code == 2 and "not a drskel field file" in capsys.readouterr().err
+    assert exit_.value.code == 2 and "not an .npz archive" in capsys.readouterr().err
     monkeypatch.setattr("drskel.fields.neural.load_field", failing(ValueError("a bug")))
     with pytest.raises(ValueError, match="a bug"):
         skeleton_cli.main([str(garbage)])
@@ -65,8 +65,9 @@ def test_load_field_raises_input_error_on_bad_files(tmp_path):
     garbage.write_bytes(b"\x00" * 64)
     without_params = tmp_path / "other.npz"
     np.savez(without_params, points=np.zeros((3, 3)))
-    for path in (garbage, without_params, tmp_path / "missing.npz"):
-        with pytest.raises(InputError, match="not a drskel field file"):
+    for path, what in ((garbage, "not an .npz archive"), (without_params, "not a drskel field"),
+                       (tmp_path / "missing.npz", "missing.npz")):
+        with pytest.raises(InputError, match=what):
             drskel.load_field(path)
 
 
