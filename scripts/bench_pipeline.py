@@ -73,13 +73,17 @@ def main() -> int:
     parser.add_argument("--threads", type=int, default=None)
     parser.add_argument("--repeat", type=int, default=1)
     parser.add_argument("--radius", default=None, choices=("nearest", "field"), help="candidate radius kind")
+    parser.add_argument("--gemm", default="auto", choices=("auto", "blas", "drjit"),
+                        help="who runs the neural core's GEMMs (drskel.nn.gemm)")
     args = parser.parse_args()
     core = args.core_radius
     if core is None and Path(args.input).name == "dtore_noise0.0.xyz":
         core = 0.75
-    be = backend.init("auto", args.threads)
-    print(f"{Path(args.input).name}: preset {args.preset}, backend {be.name}, {be.threads} threads, "
-          f"{os.cpu_count()} cores")
+    be = backend.init("auto", args.threads, args.gemm)
+    from bench_gemm import cpu_model
+
+    print(f"{Path(args.input).name}: preset {args.preset}, backend {be.name}, {be.threads} threads, GEMMs by {be.gemm}, "
+          f"{os.cpu_count()} cores: {cpu_model()}")
     skeleton_config = skeleton_preset(args.preset, **({"radius": args.radius} if args.radius else {}))
     for run in range(args.repeat):
         tic = time.perf_counter()
