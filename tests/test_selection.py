@@ -122,8 +122,9 @@ def test_exact_reductions_keep_the_optimum_on_random_geometric_instances(monkeyp
         centers = rng.uniform(-0.5, 0.5, (60, dim))
         radii = 1.0 - np.linalg.norm(centers, axis=1) - 0.05
         coverage = selection.coverage_matrix(samples, centers, radii, 0.3)
-        rows, columns = selection._reduce_cover(coverage)
-        assert len(rows) < coverage.shape[0] and len(columns) < coverage.shape[1]
+        reduction = selection._reduce_cover(coverage)
+        assert len(reduction.rows) < coverage.shape[0]
+        assert len(reduction.columns) + len(reduction.forced) < coverage.shape[1]
         reduced = selection.solve_cover(coverage)
         with monkeypatch.context() as patch:
             patch.setattr(selection, "MAX_REDUCTION_PAIRS", 0)
@@ -164,7 +165,7 @@ def test_time_limit_without_incumbent_falls_back_to_greedy(caplog):
         result = selection.solve_cover(coverage, time_limit=1e-9)
     assert result.solver == "greedy"
     assert result.status == "Time limit reached"
-    np.testing.assert_array_equal(result.indices, selection.greedy_cover(coverage))
+    assert covers(coverage, result.indices) and result.objective <= len(selection.greedy_cover(coverage))
     assert 0 <= result.bound <= result.objective
     assert result.gap == pytest.approx((result.objective - result.bound) / result.objective)
     assert any("greedy" in record.getMessage() for record in caplog.records)
@@ -224,3 +225,130 @@ def test_bad_arrays_and_options_are_rejected():
         selection.select_cover(samples, centers, radii, delta, time_limit=0)
     with pytest.raises(ValueError, match="coverage"):
         selection.solve_cover(np.ones((3, 3), dtype=bool))
+
+
+def reference_minimum(coverage):
+    """The optimum of the plain set-cover MILP (scipy's HiGHS, no reductions, no components)."""
+    from scipy.optimize import Bounds, LinearConstraint, milp
+
+    matrix = scipy.sparse.csr_matrix(coverage, dtype=float)
+    matrix = matrix[np.diff(matrix.indptr) > 0]
+    result = milp(np.ones(matrix.shape[1]), constraints=LinearConstraint(matrix, lb=1),
+                  integrality=np.ones(matrix.shape[1]), bounds=Bounds(0, 1))
+    assert result.status == 0
+    return round(result.fun)
+
+
+def ring_coverage(sizes):
+    """Disjoint rings of samples; candidate j of a ring covers its samples j - 1, j, j + 1 (cyclically).
+
+    No sample is covered once, no candidate or sample dominates another: each ring is one
+    component that only the MILP solves, with optimum ceil(n / 3).
+    """
+    blocks = []
+    for n in sizes:
+        dense = np.zeros((n, n), dtype=bool)
+        for j in range(n):
+            dense[[(j - 1) % n, j, (j + 1) % n], j] = True
+        blocks.append(scipy.sparse.csr_matrix(dense))
+    return scipy.sparse.block_diag(blocks, format="csr").astype(bool)
+
+
+def clustered_geometric_coverage(rng, dim, clusters, per_cluster=150, candidates=40):
+    """Samples on spheres far apart, candidate balls inside each: a geometric cover per cluster."""
+    samples, centers, radii = [], [], []
+    for k in range(clusters):
+        offset = np.zeros(dim)
+        offset[0] = 10.0 * k
+        points = rng.normal(size=(per_cluster, dim))
+        samples.append(offset + points / np.linalg.norm(points, axis=1, keepdims=True))
+        inner = rng.uniform(-0.5, 0.5, (candidates, dim))
+        centers.append(offset + inner)
+        radii.append(1.0 - np.linalg.norm(inner, axis=1) - 0.05)
+    return selection.coverage_matrix(np.vstack(samples), np.vstack(centers), np.concatenate(radii), 0.15)
+
+
+@pytest.mark.parametrize("dim", [2, 3])
+def test_components_give_the_optimum_of_the_plain_milp(dim):
+    rng = np.random.default_rng(20 + dim)
+    coverage = clustered_geometric_coverage(rng, dim, clusters=4)
+    result = selection.solve_cover(coverage)
+    assert covers(coverage, result.indices)
+    assert result.status == "Optimal" and result.solver == "highs" and result.gap == pytest.approx(0)
+    assert result.objective == result.bound == reference_minimum(coverage)
+
+
+def test_components_are_solved_apart(monkeypatch):
+    sizes = (10, 11, 13, 16)
+    coverage = ring_coverage(sizes)
+    solved = []
+    solve = selection._solve_component
+
+    def counting(matrix, *args):
+        solved.append(matrix.shape)
+        return solve(matrix, *args)
+
+    monkeypatch.setattr(selection, "_solve_component", counting)
+    result = selection.solve_cover(coverage)
+    assert result.components == len(sizes)
+    assert sorted(solved) == [(n, n) for n in sizes]
+    assert result.objective == result.bound == sum(-(-n // 3) for n in sizes) == reference_minimum(coverage)
+    assert covers(coverage, result.indices) and result.status == "Optimal"
+
+
+def test_a_sample_covered_once_forces_its_candidate():
+    # Candidate 0 alone covers sample 0; it also covers 1 and 2, which candidates 1 and 2 cover too.
+    dense = np.array([[1, 0, 0, 0], [1, 1, 0, 0], [1, 0, 1, 0], [0, 0, 1, 1], [0, 0, 0, 1]], dtype=bool)
+    reduction = selection._reduce_cover(scipy.sparse.csr_matrix(dense))
+    np.testing.assert_array_equal(reduction.forced, [0, 3])
+    assert len(reduction.rows) == 0
+    result = selection.solve_cover(scipy.sparse.csr_matrix(dense))
+    np.testing.assert_array_equal(result.indices, [0, 3])
+    assert result.components == 0 and result.status == "Optimal" and result.gap == 0
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_reductions_keep_the_optimum_on_random_instances(seed):
+    rng = np.random.default_rng(100 + seed)
+    coverage = random_coverage(rng, 40, 25, 0.12)
+    reduction = selection._reduce_cover(coverage)
+    result = selection.solve_cover(coverage)
+    assert covers(coverage, result.indices)
+    assert result.objective == reference_minimum(coverage)
+    assert set(reduction.forced) <= set(result.indices)
+
+
+def test_equal_rows_and_containment_match_brute_force():
+    rng = np.random.default_rng(7)
+    dense = rng.random((60, 12)) < 0.3
+    dense[30:45] = dense[:15]  # equal rows
+    dense[dense.sum(axis=1) == 0, 0] = True
+    sets = selection._canonical(dense)
+    first = selection._first_of_equal_rows(sets)
+    expected = [next(k for k in range(60) if (dense[k] == dense[i]).all()) for i in range(60)]
+    np.testing.assert_array_equal(first, expected)
+    sub, sup = selection._contained_pairs(sets)
+    found = set(zip(sub.tolist(), sup.tolist()))
+    brute = {(a, b) for a in range(60) for b in range(60) if a != b and not (dense[a] & ~dense[b]).any()}
+    assert found == brute
+
+
+@pytest.mark.parametrize("dim", [2, 3])
+def test_warm_start_is_a_cover_no_larger_than_greedy(dim):
+    rng = np.random.default_rng(30 + dim)
+    coverage = clustered_geometric_coverage(rng, dim, clusters=3)
+    start = selection.warm_start(coverage)
+    assert covers(coverage, start) and len(start) <= len(selection.greedy_cover(coverage))
+    assert np.all(np.diff(start) > 0)
+    # No candidate of the start is redundant.
+    dense = coverage.toarray()
+    for j in start:
+        assert not covers(coverage, np.setdiff1d(start, [j])) or not dense[:, j].any()
+
+
+def test_a_tiny_time_limit_still_gives_a_cover_with_a_consistent_gap():
+    coverage = clustered_geometric_coverage(np.random.default_rng(4), 3, clusters=3)
+    result = selection.solve_cover(coverage, time_limit=1e-9)
+    assert covers(coverage, result.indices)
+    assert 0 <= result.bound <= result.objective
+    assert result.gap == pytest.approx((result.objective - result.bound) / result.objective)

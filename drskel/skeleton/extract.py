@@ -271,6 +271,7 @@ def write_skeleton(out_dir: str | Path, skeleton: Skeleton, normalization: Norma
             "objective": selection.objective,
             "bound": selection.bound,
             "gap": selection.gap,
+            "components": selection.components,
         },
         "radius": candidates.radius_kind,
         "criterion": candidates.criterion,

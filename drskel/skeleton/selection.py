@@ -25,6 +25,7 @@ import time
 import highspy
 import numpy as np
 import scipy.sparse
+import scipy.sparse.csgraph
 from scipy.spatial import cKDTree
 
 from drskel.errors import InputError
@@ -86,18 +87,23 @@ class Selection:
     objective : float
         Number of selected candidates.
     bound : float
-        A lower bound on the minimum cover size (HiGHS's dual bound; 0 when HiGHS
-        stopped before it had one).
+        A lower bound on the minimum cover size: the sum over the components of HiGHS's
+        dual bound rounded up (at least 1 for a component HiGHS had no time for).
     gap : float
-        Relative gap ``(objective - bound) / objective`` (0 for an empty cover).
+        Relative gap ``(objective - bound) / objective`` of the whole cover (0 for an
+        empty cover).
     solver : str
-        ``"highs"`` when the selection is HiGHS's incumbent, ``"greedy"`` when HiGHS
-        stopped without one and the greedy cover was used.
+        ``"highs"`` when every component's cover is HiGHS's or proven minimal (forced, or
+        its size equals the bound), ``"greedy"`` when HiGHS left some component without a
+        better cover than its greedy warm start, not proven minimal.
     uncovered : numpy.ndarray, shape (n_uncovered,), int64
         Indices of the samples that no candidate covers; they were left out of the
         constraints.
     seconds : float
         Wall time of the selection (coverage matrix included for :func:`select_cover`).
+    components : int
+        Connected components of the sample-candidate graph after the exact reductions,
+        each solved apart (those with a single candidate without HiGHS).
     """
 
     indices: np.ndarray
@@ -108,6 +114,7 @@ class Selection:
     solver: str
     uncovered: np.ndarray
     seconds: float
+    components: int = 1
 
 
 def coverage_matrix(samples, centers, radii, delta: float) -> scipy.sparse.csr_matrix:
@@ -253,10 +260,13 @@ def greedy_cover(coverage) -> np.ndarray:
     return np.sort(np.asarray(selected, dtype=np.int64))
 
 
-#: Above these sizes the exact reductions are skipped (HiGHS then presolves alone): the
-#: bitsets take ``rows * columns / 8`` bytes and each candidate pair a few words.
+#: Above these sizes the dominance checks are skipped (the forced columns and the split into
+#: components still run; HiGHS then presolves alone): the bitsets take ``rows * columns / 8``
+#: bytes and each candidate pair a few words.
 MAX_REDUCTION_BITSET_BYTES = 1 << 30
 MAX_REDUCTION_PAIRS = 20_000_000
+#: Containment is first checked on this many of each set's rarest elements, one at a time.
+RAREST_ELEMENTS_CHECKED = 8
 
 
 def _gather(indptr: np.ndarray, indices: np.ndarray, which: np.ndarray) -> np.ndarray:
@@ -267,19 +277,73 @@ def _gather(indptr: np.ndarray, indices: np.ndarray, which: np.ndarray) -> np.nd
 
 
 def _bitsets(sets: scipy.sparse.csr_matrix) -> np.ndarray:
-    """Row ``i`` of a boolean matrix as a bitset: an (n, ceil(m / 64)) uint64 array."""
-    entries = sets.tocoo()
-    bits = np.zeros((sets.shape[0], (sets.shape[1] + 63) // 64), dtype=np.uint64)
-    np.bitwise_or.at(bits, (entries.row, entries.col // 64),
-                     np.left_shift(np.uint64(1), (entries.col % 64).astype(np.uint64)))
+    """Row ``i`` of a boolean matrix as a bitset: an (n, ceil(m / 64)) uint64 array.
+
+    ``sets`` must have sorted indices without duplicates: the bits of one word are then
+    consecutive entries, OR-ed with one ``reduceat`` (linear, no ``ufunc.at``).
+    """
+    words = (sets.shape[1] + 63) // 64
+    bits = np.zeros((sets.shape[0], words), dtype=np.uint64)
+    if sets.nnz == 0:
+        return bits
+    row = np.repeat(np.arange(sets.shape[0], dtype=np.int64), np.diff(sets.indptr))
+    column = sets.indices.astype(np.int64)
+    key = row * words + column // 64
+    starts = np.flatnonzero(np.diff(key, prepend=-1))
+    values = np.left_shift(np.uint64(1), (column % 64).astype(np.uint64))
+    bits.reshape(-1)[key[starts]] = np.bitwise_or.reduceat(values, starts)
     return bits
+
+
+def _canonical(matrix) -> scipy.sparse.csr_matrix:
+    """CSR with sorted indices and no explicit zeros (the form the reductions rely on)."""
+    matrix = scipy.sparse.csr_matrix(matrix, dtype=bool)
+    matrix.sort_indices()
+    return matrix
+
+
+def _first_of_equal_rows(sets: scipy.sparse.csr_matrix) -> np.ndarray:
+    """For each row, the first row with the same set of columns (itself when it is the first).
+
+    Rows are grouped by length and two random 64-bit hashes of their columns, then checked
+    entry by entry against their group's first row, so the result is exact: a row whose
+    hash collides without being equal keeps itself. Linear in ``nnz``.
+    """
+    n, m = sets.shape
+    if n == 0:
+        return np.zeros(0, dtype=np.int64)
+    rng = np.random.default_rng(0x5E7C0)
+    length = np.diff(sets.indptr)
+    nonempty = length > 0
+    hashes = []
+    for _ in range(2):
+        weights = rng.integers(0, np.iinfo(np.int64).max, m, dtype=np.int64).astype(np.uint64)
+        values = weights[sets.indices]  # uint64 sums wrap around: a hash, not a number
+        summed = np.zeros(n, dtype=np.uint64)
+        summed[nonempty] = np.add.reduceat(values, sets.indptr[:-1][nonempty])
+        hashes.append(summed)
+    order = np.lexsort((np.arange(n), hashes[1], hashes[0], length))
+    keys = np.stack([length[order].astype(np.uint64), hashes[0][order], hashes[1][order]])
+    new_group = np.r_[True, (keys[:, 1:] != keys[:, :-1]).any(axis=0)]
+    group_first = order[np.flatnonzero(new_group)][np.cumsum(new_group) - 1]
+    first = np.empty(n, dtype=np.int64)
+    first[order] = group_first
+    # Exact check: each row against its group's first row, entry by entry.
+    candidates = np.flatnonzero((first != np.arange(n)) & nonempty)  # empty rows are all equal
+    if len(candidates):
+        same = _gather(sets.indptr, sets.indices, candidates) == _gather(sets.indptr, sets.indices,
+                                                                          first[candidates])
+        lengths = length[candidates]
+        mismatch = np.add.reduceat(~same, np.cumsum(lengths) - lengths) > 0
+        first[candidates[mismatch]] = candidates[mismatch]
+    return first
 
 
 def _contained_pairs(sets: scipy.sparse.csr_matrix) -> tuple[np.ndarray, np.ndarray] | None:
     """All pairs ``sub != sup`` of rows with ``set[sub]`` contained in ``set[sup]``.
 
-    ``sets`` is an (n, m) boolean CSR matrix without empty rows. Returns None when the
-    check would exceed the size limits above.
+    ``sets`` is an (n, m) boolean CSR matrix with sorted indices and without empty rows.
+    Returns None when the check would exceed the size limits above.
     """
     n, m = sets.shape
     if n == 0:
@@ -301,51 +365,242 @@ def _contained_pairs(sets: scipy.sparse.csr_matrix) -> tuple[np.ndarray, np.ndar
     keep = (sup != sub) & (row_size[sup] >= row_size[sub])
     sub, sup = sub[keep], sup[keep]
     bits = _bitsets(sets)
-    # Word by word, keeping the pairs still contained: most candidates fail on the first words.
+    # First a few of each row's rarest elements, looked up one by one in the other row's bitset
+    # (most pairs fail there), then the survivors word by word.
+    order = np.lexsort((key, np.repeat(np.arange(n), row_size)))
+    elements = sets.indices[order].astype(np.int64)
+    for k in range(1, min(int(row_size.max()), RAREST_ELEMENTS_CHECKED)):
+        longer = np.flatnonzero(row_size[sub] > k)
+        element = elements[sets.indptr[sub[longer]] + k]
+        inside = (bits[sup[longer], element >> 6] >> (element & 63).astype(np.uint64)) & np.uint64(1)
+        keep = np.ones(len(sub), dtype=bool)
+        keep[longer[inside == 0]] = False
+        sub, sup = sub[keep], sup[keep]
     for word in range(bits.shape[1]):
         contained = (bits[sub, word] & ~bits[sup, word]) == 0
         sub, sup = sub[contained], sup[contained]
     return sub, sup
 
 
-def _reduce_cover(constraints: scipy.sparse.csr_matrix) -> tuple[np.ndarray, np.ndarray]:
-    """Exact set-cover reductions: the rows and columns of an equivalent smaller problem.
+def _dominated(sets: scipy.sparse.csr_matrix, keep_subsets: bool) -> np.ndarray | None:
+    """Rows of ``sets`` that an exact dominance rule drops; None when the check is skipped.
 
-    With unit costs, a column contained in another one is never needed, and a row
-    containing another row is covered whenever that row is (of equal ones the first is
-    kept). Alternating the two until nothing changes keeps the optimum value, and a
-    cover of the kept rows with kept columns covers every row of ``constraints``
-    (which must have no empty row).
+    Equal rows are merged first (linear, by :func:`_first_of_equal_rows`: the first one
+    stays), then containment is checked among the distinct ones. ``keep_subsets``: drop a
+    row that contains another (the rule for samples); otherwise drop a row contained in
+    another (the rule for candidates).
+    """
+    first = _first_of_equal_rows(sets)
+    distinct = np.flatnonzero(first == np.arange(len(first)))
+    dropped = np.flatnonzero(first != np.arange(len(first)))
+    pairs = _contained_pairs(sets[distinct])
+    if pairs is None:
+        return dropped if len(dropped) else None
+    sub, sup = pairs  # distinct rows: every containment is strict
+    return np.union1d(dropped, distinct[np.unique(sup if keep_subsets else sub)])
+
+
+@dataclasses.dataclass(frozen=True)
+class _Reduced:
+    """An equivalent smaller cover problem: ``forced`` columns plus a cover of ``rows`` by ``columns``."""
+
+    forced: np.ndarray
+    rows: np.ndarray
+    columns: np.ndarray
+
+
+def _reduce_cover(constraints) -> _Reduced:
+    """Exact set-cover reductions, repeated until nothing changes.
+
+    With unit costs: a row (sample) covered by one column only forces that column, and
+    the rows it covers go; a column contained in another one is never needed (of equal
+    ones the first is kept); a row containing another row is covered whenever that row
+    is (of equal ones the first is kept). The optimum is ``len(forced)`` plus that of
+    the kept rows and columns, and ``forced`` with any cover of the kept rows by the kept
+    columns covers every row of ``constraints`` (which must have no empty row).
+    Equal rows and columns are merged in linear time; containment is checked through
+    each set's rarest element, skipped beyond the size limits.
+    """
+    constraints = _canonical(constraints)
+    rows = np.arange(constraints.shape[0])
+    columns = np.flatnonzero(np.diff(constraints.tocsc().indptr) > 0)
+    forced = []
+    dominance = True
+    while True:
+        reduced = _canonical(constraints[rows][:, columns])
+        # Forced columns: the only one covering some row.
+        single = np.flatnonzero(np.diff(reduced.indptr) == 1)
+        taken = np.unique(reduced.indices[reduced.indptr[single]])
+        if len(taken):
+            forced.append(columns[taken])
+            hit = np.asarray(reduced[:, taken].sum(axis=1)).ravel() > 0
+            rows, keep = rows[~hit], np.ones(len(columns), dtype=bool)
+            keep[taken] = False
+            columns = columns[keep]
+            reduced = _canonical(constraints[rows][:, columns])
+        by_column = _canonical(reduced.T)
+        nonempty = np.diff(by_column.indptr) > 0
+        columns, by_column = columns[nonempty], by_column[nonempty]
+        dropped_columns = _dominated(by_column, keep_subsets=False) if dominance else None
+        if dropped_columns is not None and len(dropped_columns):
+            columns = np.delete(columns, dropped_columns)
+        dropped_rows = _dominated(_canonical(constraints[rows][:, columns]), keep_subsets=True) if dominance else None
+        if dropped_rows is not None and len(dropped_rows):
+            rows = np.delete(rows, dropped_rows)
+        if dropped_columns is None or dropped_rows is None:
+            dominance = False  # too large: the forced columns still run
+        if not len(taken) and not (dropped_columns is not None and len(dropped_columns)) and not (
+                dropped_rows is not None and len(dropped_rows)):
+            break
+    forced = np.sort(np.concatenate(forced)) if forced else np.zeros(0, dtype=np.int64)
+    return _Reduced(forced.astype(np.int64), rows.astype(np.int64), columns.astype(np.int64))
+
+
+def _components(matrix: scipy.sparse.csr_matrix) -> tuple[int, np.ndarray, np.ndarray]:
+    """Connected components of the bipartite row-column graph: count, row labels, column labels."""
+    n_rows, n_columns = matrix.shape
+    coo = matrix.tocoo()
+    graph = scipy.sparse.coo_matrix((np.ones(coo.nnz, dtype=bool), (coo.row, n_rows + coo.col)),
+                                    shape=(n_rows + n_columns,) * 2)
+    count, labels = scipy.sparse.csgraph.connected_components(graph, directed=False)
+    return count, labels[:n_rows], labels[n_rows:]
+
+
+def _prune(by_candidate: scipy.sparse.csc_matrix, chosen: np.ndarray) -> np.ndarray:
+    """``chosen`` less its redundant candidates (all of whose samples others cover), smallest first."""
+    chosen = np.unique(chosen)
+    times = np.bincount(_gather(by_candidate.indptr, by_candidate.indices, chosen), minlength=by_candidate.shape[0])
+    keep = np.ones(len(chosen), dtype=bool)
+    for k in np.argsort(np.diff(by_candidate.indptr)[chosen], kind="stable"):
+        rows = by_candidate.indices[by_candidate.indptr[chosen[k]]:by_candidate.indptr[chosen[k] + 1]]
+        if np.all(times[rows] >= 2):
+            times[rows] -= 1
+            keep[k] = False
+    return chosen[keep].astype(np.int64)
+
+
+def warm_start(coverage) -> np.ndarray:
+    """A cover to start HiGHS from: :func:`greedy_cover`, then its redundant columns dropped.
+
+    A selected candidate whose samples are all covered by the others is removed, smallest
+    first, until none is redundant; the result still covers every coverable sample.
 
     Returns
     -------
-    rows, columns : numpy.ndarray of int64
-        Kept row and column indices, sorted.
+    numpy.ndarray, shape (n_selected,), int64
+        Selected candidates, sorted.
     """
-    rows = np.arange(constraints.shape[0])
-    columns = np.flatnonzero(np.diff(constraints.tocsc().indptr) > 0)
-    while True:
-        reduced = constraints[rows][:, columns]
-        by_column = reduced.T.tocsr()
-        nonempty = np.diff(by_column.indptr) > 0
-        columns, by_column = columns[nonempty], by_column[nonempty]
-        pairs = _contained_pairs(by_column)
-        if pairs is None:
-            return rows, columns
-        sub, sup = pairs
-        size = np.diff(by_column.indptr)
-        dropped_columns = np.unique(sub[(size[sub] < size[sup]) | (sub > sup)])
-        columns = np.delete(columns, dropped_columns)
-        reduced = constraints[rows][:, columns]
-        pairs = _contained_pairs(reduced)
-        if pairs is None:
-            return rows, columns
-        sub, sup = pairs
-        size = np.diff(reduced.indptr)
-        dropped_rows = np.unique(sup[(size[sup] > size[sub]) | (sup > sub)])
-        rows = np.delete(rows, dropped_rows)
-        if len(dropped_columns) == 0 and len(dropped_rows) == 0:
-            return rows, columns
+    by_candidate = _as_coverage(coverage).tocsc()
+    return _prune(by_candidate, greedy_cover(by_candidate))
+
+
+def _packing(by_sample: scipy.sparse.csr_matrix, rows: np.ndarray) -> np.ndarray:
+    """Rows of ``rows`` with pairwise disjoint candidates, fewest candidates first (greedy).
+
+    No candidate covers two of them, so their count is a lower bound on any cover.
+    """
+    used = np.zeros(by_sample.shape[1], dtype=bool)
+    picked = []
+    for row in rows[np.argsort(np.diff(by_sample.indptr)[rows], kind="stable")]:
+        columns = by_sample.indices[by_sample.indptr[row]:by_sample.indptr[row + 1]]
+        if not used[columns].any():
+            used[columns] = True
+            picked.append(row)
+    return np.asarray(picked, dtype=np.int64)
+
+
+def _milp(matrix: scipy.sparse.csc_matrix, time_limit: float, mip_gap: float,
+          threads: int | None) -> tuple[str, float, np.ndarray | None]:
+    """HiGHS on the cover MILP of ``matrix``: status, bound, its cover (None without one).
+
+    No MIP start is passed: with ``setSolution`` (sparse or dense) highspy 1.16 returned, on a
+    90-row cover instance, the start itself as col_value with a reported "Optimal" objective
+    of 38 where the optimum is 39 (HiGHS without the start, and with ``sum x <= 38``
+    infeasible). The warm start is used around HiGHS instead (:func:`_solve_component`).
+    """
+    # The raw binding: highspy.Highs() prints a banner before output_flag can be set.
+    highs = highspy._Highs()
+    highs.setOptionValue("output_flag", False)
+    highs.setOptionValue("time_limit", float(time_limit))
+    highs.setOptionValue("mip_rel_gap", float(mip_gap))
+    if threads is not None:
+        highs.setOptionValue("threads", int(threads))
+    n_rows, n_columns = matrix.shape
+    highs.passModel(
+        n_columns, n_rows, matrix.nnz,
+        int(highspy.MatrixFormat.kColwise), int(highspy.ObjSense.kMinimize), 0.0,
+        np.ones(n_columns), np.zeros(n_columns), np.ones(n_columns),
+        np.ones(n_rows), np.full(n_rows, highs.getInfinity()),
+        matrix.indptr[:-1].astype(np.int32), matrix.indices.astype(np.int32),
+        np.ones(matrix.nnz), np.full(n_columns, int(highspy.HighsVarType.kInteger), dtype=np.int32),
+    )
+    run_status = highs.run()
+    status = highs.modelStatusToString(highs.getModelStatus())
+    info = highs.getInfo()
+    # Integer objective: the dual bound rounds up (less a tolerance for HiGHS's own).
+    bound = float(math.ceil(info.mip_dual_bound - 1e-6)) if math.isfinite(info.mip_dual_bound) else 0.0
+    if run_status == highspy.HighsStatus.kError or \
+            info.primal_solution_status != int(highspy.SolutionStatus.kSolutionStatusFeasible):
+        return status, bound, None
+    return status, bound, np.flatnonzero(np.asarray(highs.getSolution().col_value) > 0.5)
+
+
+@dataclasses.dataclass(frozen=True)
+class _Part:
+    """The cover of one component: local column indices, status, lower bound, who found it, MILPs run."""
+
+    chosen: np.ndarray
+    status: str
+    bound: float
+    solver: str
+    rounds: int
+
+
+def _solve_component(by_sample: scipy.sparse.csr_matrix, time_limit: float, mip_gap: float,
+                     threads: int | None) -> _Part:
+    """One connected component, by HiGHS with its samples added as they are needed (exact).
+
+    The MILP first covers a packing of samples (:func:`_packing`); the samples its cover
+    leaves uncovered add a packing of theirs, and so on until a cover covers every sample.
+    Each MILP covers a subset of the samples, so its bound is one of the whole component.
+    The incumbent is the best whole cover so far: :func:`warm_start`, then each MILP's
+    cover completed greedily and pruned; it is returned when time runs out, and the solve
+    stops as soon as a bound (the packing's size first) reaches its size.
+    """
+    deadline = time.perf_counter() + time_limit
+    by_candidate = by_sample.tocsc()
+    best, solver = warm_start(by_candidate), "greedy"
+    active = _packing(by_sample, np.arange(by_sample.shape[0]))
+    bound, status, rounds = float(len(active)), "Time limit reached", 0
+    while bound < len(best):
+        left = deadline - time.perf_counter()
+        if left <= 0:
+            status = "Time limit reached"
+            break
+        status, milp_bound, chosen = _milp(by_sample[active].tocsc(), left, mip_gap, threads)
+        rounds += 1
+        bound = max(bound, milp_bound)
+        log.debug("coverage: MILP round %d on %d of %d samples: %s, bound %g, cover %s (best %d), %.3f s left",
+                  rounds, len(active), by_sample.shape[0], status, milp_bound,
+                  None if chosen is None else len(chosen), len(best), deadline - time.perf_counter())
+        if chosen is None:
+            break
+        picked = np.zeros(by_sample.shape[1])
+        picked[chosen] = 1.0
+        missed = np.flatnonzero(by_sample @ picked == 0)
+        if not len(missed):
+            if len(chosen) <= len(best):
+                best, solver = chosen, "highs"
+            break
+        completed = _prune(by_candidate, np.r_[chosen, greedy_cover(by_sample[missed])])
+        if len(completed) < len(best):
+            best, solver = completed, "highs"
+        if status != "Optimal":
+            break
+        active = np.union1d(active, _packing(by_sample, missed))
+    if bound >= len(best):
+        status, solver = "Optimal", "highs"  # proven minimal, whoever found it
+    return _Part(best, status, min(bound, float(len(best))), solver, rounds)
 
 
 def _relative_gap(objective: float, bound: float) -> float:
@@ -354,27 +609,34 @@ def _relative_gap(objective: float, bound: float) -> float:
 
 def solve_cover(coverage, time_limit: float = 30.0, mip_gap: float = 1e-4,
                 threads: int | None = None) -> Selection:
-    """Minimum set cover of a coverage matrix, exactly with HiGHS, greedy as fallback.
+    """Minimum set cover of a coverage matrix, exactly with HiGHS, component by component.
 
     The MILP is ``min sum_j x_j`` over binary ``x`` subject to ``sum_j D_ij x_j >= 1``
     for every sample ``i`` that at least one candidate covers. Samples that no
     candidate covers are reported in ``Selection.uncovered`` (with a logged warning)
-    and left out. Before HiGHS runs, exact dominance reductions (a candidate covering a
-    subset of another's samples is dropped, so is a sample covered by a superset of
-    another's candidates) shrink the model, typically by orders of magnitude on
-    geometric instances; they keep the optimum. When HiGHS stops at the time limit
-    with an incumbent, that incumbent and its gap are returned; without one (or on a
-    solver error), the greedy cover is returned with a logged warning.
+    and left out. Then:
+
+    * exact reductions (:func:`_reduce_cover`): a sample covered by one candidate forces
+      it; a candidate covering a subset of another's samples is dropped, so is a sample
+      covered by a superset of another's candidates; they keep the optimum;
+    * the reduced problem splits into the connected components of its sample-candidate
+      graph, each solved apart: one with a single candidate takes it, the others are
+      HiGHS MILPs started from a greedy cover with its redundant candidates pruned
+      (:func:`warm_start`), the smallest first, each given the remaining time in
+      proportion to its size (time one leaves unused goes to the next);
+    * the objective and the lower bound are the sums over the components, so ``gap`` is
+      that of the whole problem. A component HiGHS leaves without a cover at least as
+      good keeps its warm start (logged).
 
     Parameters
     ----------
     coverage : scipy.sparse matrix, shape (M, K), bool
         From :func:`coverage_matrix`.
     time_limit : float
-        Wall-time limit of the HiGHS solve in seconds (> 0); the reductions before it
-        are not interrupted.
+        Wall-time limit of the HiGHS solves together, in seconds (> 0); the reductions
+        before them are not interrupted.
     mip_gap : float
-        Relative MIP gap at which HiGHS stops (>= 0).
+        Relative MIP gap at which HiGHS stops on each component (>= 0), hence on the whole.
     threads : int, optional
         HiGHS thread count; HiGHS's default when None. Setting it restarts HiGHS's
         process-wide scheduler, so do not change it while another solve is running.
@@ -382,6 +644,9 @@ def solve_cover(coverage, time_limit: float = 30.0, mip_gap: float = 1e-4,
     Returns
     -------
     Selection
+        ``status`` is ``"Optimal"`` when every component is, else the first other status of
+        a component; ``solver`` is ``"highs"``, or ``"greedy"`` when some component kept its
+        warm start.
     """
     if not (math.isfinite(time_limit) and time_limit > 0):
         raise InputError(f"time_limit: expected a positive number of seconds, got {time_limit!r}")
@@ -398,54 +663,51 @@ def solve_cover(coverage, time_limit: float = 30.0, mip_gap: float = 1e-4,
         log.warning("coverage: %d of %d samples are covered by no candidate ball; they are left out of the "
                     "cover (increase delta or add candidates near them)", len(uncovered), n_samples)
     constraints = by_sample[coverable]
-    rows, columns = _reduce_cover(constraints)
-    reduced = constraints[rows][:, columns].tocsc()
-    reduced.sort_indices()
-    log.debug("coverage: exact reductions left %d of %d rows and %d of %d columns (%.3f s)",
-              len(rows), constraints.shape[0], len(columns), n_candidates, time.perf_counter() - start)
+    reduction = _reduce_cover(constraints)
+    reduced = _canonical(constraints[reduction.rows][:, reduction.columns])
+    count, row_label, column_label = _components(reduced)
+    log.debug("coverage: exact reductions forced %d columns and left %d of %d rows and %d of %d columns in %d "
+              "components (%.3f s)", len(reduction.forced), len(reduction.rows), constraints.shape[0],
+              len(reduction.columns), n_candidates, count, time.perf_counter() - start)
 
-    # The raw binding: highspy.Highs() prints a banner before output_flag can be set.
-    highs = highspy._Highs()
-    highs.setOptionValue("output_flag", False)
-    highs.setOptionValue("time_limit", float(time_limit))
-    highs.setOptionValue("mip_rel_gap", float(mip_gap))
-    if threads is not None:
-        highs.setOptionValue("threads", int(threads))
+    row_order, column_order = np.argsort(row_label, kind="stable"), np.argsort(column_label, kind="stable")
+    row_starts = np.searchsorted(row_label[row_order], np.arange(count + 1))
+    column_starts = np.searchsorted(column_label[column_order], np.arange(count + 1))
+    nnz = np.bincount(row_label, weights=np.diff(reduced.indptr), minlength=count)
+    single = np.diff(column_starts) == 1
+    chosen = [reduction.forced, reduction.columns[column_order[column_starts[:-1][single]]]]
+    bound = float(len(reduction.forced) + np.count_nonzero(single))
+    statuses, solvers = [], []
+    hard = np.flatnonzero(~single)
+    if len(hard) and threads is not None:
         highspy._Highs.resetGlobalScheduler(True)
-    n_rows, n_columns = reduced.shape
-    highs.passModel(
-        n_columns, n_rows, reduced.nnz,
-        int(highspy.MatrixFormat.kColwise), int(highspy.ObjSense.kMinimize), 0.0,
-        np.ones(n_columns), np.zeros(n_columns), np.ones(n_columns),
-        np.ones(n_rows), np.full(n_rows, highs.getInfinity()),
-        reduced.indptr[:-1].astype(np.int32), reduced.indices.astype(np.int32),
-        np.ones(reduced.nnz), np.full(n_columns, int(highspy.HighsVarType.kInteger), dtype=np.int32),
-    )
-    run_status = highs.run()
-    model_status = highs.getModelStatus()
-    status = highs.modelStatusToString(model_status)
-    info = highs.getInfo()
-    bound = max(float(info.mip_dual_bound), 0.0) if math.isfinite(info.mip_dual_bound) else 0.0
-    # An empty model (no coverable sample) is solved by the empty cover, which HiGHS reports without a solution.
-    has_incumbent = model_status == highspy.HighsModelStatus.kModelEmpty or (
-        run_status != highspy.HighsStatus.kError
-        and info.primal_solution_status == int(highspy.SolutionStatus.kSolutionStatusFeasible))
-    if has_incumbent:
-        indices = columns[np.asarray(highs.getSolution().col_value) > 0.5].astype(np.int64)
-        solver = "highs"
-    else:
-        log.warning("coverage: HiGHS stopped without a feasible cover (status %r after %.3g s, time_limit=%g s); "
-                    "using the greedy cover instead (raise time_limit for an exact one)",
-                    status, time.perf_counter() - start, time_limit)
-        indices = greedy_cover(constraints)
-        solver = "greedy"
+    left, deadline = float(nnz[hard].sum()), time.perf_counter() + time_limit
+    for component in hard[np.argsort(nnz[hard], kind="stable")]:
+        rows = row_order[row_starts[component]:row_starts[component + 1]]
+        columns = column_order[column_starts[component]:column_starts[component + 1]]
+        budget = (deadline - time.perf_counter()) * nnz[component] / left
+        left -= nnz[component]
+        part = _solve_component(_canonical(reduced[rows][:, columns]), budget, mip_gap, threads)
+        chosen.append(reduction.columns[columns[part.chosen]])
+        bound += part.bound
+        statuses.append(part.status)
+        solvers.append(part.solver)
+    indices = np.sort(np.concatenate(chosen)).astype(np.int64)
+    status = next((s for s in statuses if s != "Optimal"), "Optimal")
+    solver = "greedy" if "greedy" in solvers else "highs"
+    if solver == "greedy":
+        log.warning("coverage: HiGHS left %d of %d components without a better cover than the greedy warm start "
+                    "(time_limit=%g s for all; raise it for an exact cover)", solvers.count("greedy"), len(hard),
+                    time_limit)
     objective = float(len(indices))
+    bound = min(bound, objective)
     selection = Selection(indices=indices, status=status, objective=objective, bound=bound,
                           gap=_relative_gap(objective, bound), solver=solver, uncovered=uncovered,
-                          seconds=time.perf_counter() - start)
-    log.info("coverage: %s selected %d of %d candidates for %d samples (status %r, bound %.6g, gap %.3g, "
-             "%d uncovered, %.3f s)", solver, len(indices), n_candidates, n_samples, status, bound,
-             selection.gap, len(uncovered), selection.seconds)
+                          seconds=time.perf_counter() - start, components=count)
+    log.info("coverage: %s selected %d of %d candidates for %d samples (%d forced, %d components, %d solved by "
+             "HiGHS; status %r, bound %.6g, gap %.3g, %d uncovered, %.3f s)", solver, len(indices), n_candidates,
+             n_samples, len(reduction.forced), count, len(hard), status, bound, selection.gap, len(uncovered),
+             selection.seconds)
     return selection
 
 
