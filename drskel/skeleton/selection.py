@@ -367,7 +367,8 @@ def _contained_pairs(sets: scipy.sparse.csr_matrix) -> tuple[np.ndarray, np.ndar
     bits = _bitsets(sets)
     # First a few of each row's rarest elements, looked up one by one in the other row's bitset
     # (most pairs fail there), then the survivors word by word.
-    order = np.lexsort((key, np.repeat(np.arange(n), row_size)))
+    # One sort of (row, rarity, column): rows stay contiguous, each from its rarest element.
+    order = np.argsort(np.repeat(np.arange(n, dtype=np.int64), row_size) * (int(key.max()) + 1) + key, kind="stable")
     elements = sets.indices[order].astype(np.int64)
     for k in range(1, min(int(row_size.max()), RAREST_ELEMENTS_CHECKED)):
         longer = np.flatnonzero(row_size[sub] > k)
@@ -445,6 +446,10 @@ def _reduce_cover(constraints) -> _Reduced:
         if dropped_columns is not None and len(dropped_columns):
             columns = np.delete(columns, dropped_columns)
         dropped_rows = _dominated(_canonical(constraints[rows][:, columns]), keep_subsets=True) if dominance else None
+        log.debug("coverage: reduction round: %d forced, %s columns and %s rows dominated (%d x %d left)", len(taken),
+                  None if dropped_columns is None else len(dropped_columns),
+                  None if dropped_rows is None else len(dropped_rows), len(rows) - (0 if dropped_rows is None else
+                                                                                    len(dropped_rows)), len(columns))
         if dropped_rows is not None and len(dropped_rows):
             rows = np.delete(rows, dropped_rows)
         if dropped_columns is None or dropped_rows is None:
