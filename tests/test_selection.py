@@ -352,3 +352,17 @@ def test_a_tiny_time_limit_still_gives_a_cover_with_a_consistent_gap():
     assert covers(coverage, result.indices)
     assert 0 <= result.bound <= result.objective
     assert result.gap == pytest.approx((result.objective - result.bound) / result.objective)
+
+
+@pytest.mark.parametrize("all_samples", [0, 10_000])
+def test_samples_added_as_needed_give_the_optimum(monkeypatch, all_samples):
+    # 0: every component starts from a packing of its samples and adds those its covers miss.
+    monkeypatch.setattr(selection, "MILP_ALL_SAMPLES", all_samples)
+    for seed in range(3):
+        coverage = random_coverage(np.random.default_rng(200 + seed), 80, 40, 0.08)
+        result = selection.solve_cover(coverage, threads=1)
+        assert covers(coverage, result.indices) and result.status == "Optimal"
+        assert result.objective == result.bound == reference_minimum(coverage)
+    rings = ring_coverage((20, 31))
+    result = selection.solve_cover(rings, threads=1)
+    assert result.objective == result.bound == 7 + 11 and result.components == 2

@@ -265,6 +265,9 @@ def greedy_cover(coverage) -> np.ndarray:
 #: bytes and each candidate pair a few words.
 MAX_REDUCTION_BITSET_BYTES = 1 << 30
 MAX_REDUCTION_PAIRS = 20_000_000
+#: A component with at most this many samples (after the reductions) is one MILP; a larger one
+#: starts from a packing of its samples and adds those its covers miss.
+MILP_ALL_SAMPLES = 4000
 #: Containment is first checked on this many of each set's rarest elements, one at a time.
 RAREST_ELEMENTS_CHECKED = 8
 
@@ -565,7 +568,7 @@ def _solve_component(by_sample: scipy.sparse.csr_matrix, time_limit: float, mip_
                      threads: int | None) -> _Part:
     """One connected component, by HiGHS with its samples added as they are needed (exact).
 
-    The MILP first covers a packing of samples (:func:`_packing`); the samples its cover
+    Up to ``MILP_ALL_SAMPLES`` samples, one MILP covers them all. Beyond, the MILP first covers a packing of samples (:func:`_packing`); the samples its cover
     leaves uncovered add a packing of theirs, and so on until a cover covers every sample.
     Each MILP covers a subset of the samples, so its bound is one of the whole component.
     The incumbent is the best whole cover so far: :func:`warm_start`, then each MILP's
@@ -575,8 +578,11 @@ def _solve_component(by_sample: scipy.sparse.csr_matrix, time_limit: float, mip_
     deadline = time.perf_counter() + time_limit
     by_candidate = by_sample.tocsc()
     best, solver = warm_start(by_candidate), "greedy"
-    active = _packing(by_sample, np.arange(by_sample.shape[0]))
-    bound, status, rounds = float(len(active)), "Time limit reached", 0
+    everything = np.arange(by_sample.shape[0])
+    packing = _packing(by_sample, everything)
+    # A small component in one MILP: the rounds would cost more than they save.
+    active = everything if len(everything) <= MILP_ALL_SAMPLES else packing
+    bound, status, rounds = float(len(packing)), "Time limit reached", 0
     while bound < len(best):
         left = deadline - time.perf_counter()
         if left <= 0:
