@@ -331,6 +331,10 @@ def test_equal_rows_and_containment_match_brute_force():
     found = set(zip(sub.tolist(), sup.tolist()))
     brute = {(a, b) for a in range(60) for b in range(60) if a != b and not (dense[a] & ~dense[b]).any()}
     assert found == brute
+    distinct = np.flatnonzero(first == np.arange(60))
+    containing = selection._containing_another(sets[distinct])
+    np.testing.assert_array_equal(distinct[containing], sorted({b for a, b in brute if a in distinct and b in distinct
+                                                                 and (dense[a] != dense[b]).any()}))
 
 
 @pytest.mark.parametrize("dim", [2, 3])

@@ -342,37 +342,28 @@ def _first_of_equal_rows(sets: scipy.sparse.csr_matrix) -> np.ndarray:
     return first
 
 
-def _contained_pairs(sets: scipy.sparse.csr_matrix) -> tuple[np.ndarray, np.ndarray] | None:
-    """All pairs ``sub != sup`` of rows with ``set[sub]`` contained in ``set[sup]``.
+def _rarity(sets: scipy.sparse.csr_matrix) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Each row's rarest element (the column in fewest rows), and its elements from the rarest up.
 
-    ``sets`` is an (n, m) boolean CSR matrix with sorted indices and without empty rows.
-    Returns None when the check would exceed the size limits above.
+    Returns the row sizes, the rarest element of each row, and ``sets.indices`` reordered
+    within each row by rarity (rows stay where ``sets.indptr`` says).
     """
     n, m = sets.shape
-    if n == 0:
-        return np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64)
-    by_column = sets.tocsc()
     row_size = np.diff(sets.indptr)
-    column_size = np.diff(by_column.indptr)
-    # A superset of row b contains b's rarest element, so only the rows through it are candidates.
+    column_size = np.bincount(sets.indices, minlength=m)
     key = column_size[sets.indices].astype(np.int64) * m + sets.indices
     rarest = np.minimum.reduceat(key, sets.indptr[:-1]) % m
-    n_pairs = int(column_size[rarest].sum())
-    bitset_bytes = n * ((m + 63) // 64) * 8
-    if n_pairs > MAX_REDUCTION_PAIRS or bitset_bytes > MAX_REDUCTION_BITSET_BYTES:
-        log.info("coverage: skipping the exact reductions (%d candidate pairs, %.2g GiB of bitsets); "
-                 "HiGHS presolves alone", n_pairs, bitset_bytes / 2**30)
-        return None
-    sup = _gather(by_column.indptr, by_column.indices, rarest)
-    sub = np.repeat(np.arange(n), column_size[rarest])
-    keep = (sup != sub) & (row_size[sup] >= row_size[sub])
-    sub, sup = sub[keep], sup[keep]
-    bits = _bitsets(sets)
-    # First a few of each row's rarest elements, looked up one by one in the other row's bitset
-    # (most pairs fail there), then the survivors word by word.
     # One sort of (row, rarity, column): rows stay contiguous, each from its rarest element.
     order = np.argsort(np.repeat(np.arange(n, dtype=np.int64), row_size) * (int(key.max()) + 1) + key, kind="stable")
-    elements = sets.indices[order].astype(np.int64)
+    return row_size, rarest, sets.indices[order].astype(np.int64)
+
+
+def _still_contained(sets, bits, row_size, elements, sub, sup) -> tuple[np.ndarray, np.ndarray]:
+    """The pairs of ``(sub, sup)`` with ``set[sub]`` contained in ``set[sup]``.
+
+    First a few of sub's rarest elements (``elements``, from :func:`_rarity`) are looked up
+    one by one in sup's bitset (most pairs fail there), then the survivors word by word.
+    """
     for k in range(1, min(int(row_size.max()), RAREST_ELEMENTS_CHECKED)):
         longer = np.flatnonzero(row_size[sub] > k)
         element = elements[sets.indptr[sub[longer]] + k]
@@ -386,6 +377,75 @@ def _contained_pairs(sets: scipy.sparse.csr_matrix) -> tuple[np.ndarray, np.ndar
     return sub, sup
 
 
+def _bitset_limit(n: int, m: int, n_pairs: int) -> bool:
+    """Whether a containment check of ``n`` sets over ``m`` elements and ``n_pairs`` pairs is too large (logged)."""
+    bitset_bytes = n * ((m + 63) // 64) * 8
+    if n_pairs > MAX_REDUCTION_PAIRS or bitset_bytes > MAX_REDUCTION_BITSET_BYTES:
+        log.info("coverage: skipping the exact reductions (%d candidate pairs, %.2g GiB of bitsets); "
+                 "HiGHS presolves alone", n_pairs, bitset_bytes / 2**30)
+        return True
+    return False
+
+
+def _contained_pairs(sets: scipy.sparse.csr_matrix) -> tuple[np.ndarray, np.ndarray] | None:
+    """All pairs ``sub != sup`` of rows with ``set[sub]`` contained in ``set[sup]``.
+
+    ``sets`` is an (n, m) boolean CSR matrix with sorted indices and without empty rows.
+    Returns None when the check would exceed the size limits above.
+    """
+    n, m = sets.shape
+    if n == 0:
+        return np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64)
+    by_column = sets.tocsc()
+    column_size = np.diff(by_column.indptr)
+    row_size, rarest, elements = _rarity(sets)
+    # A superset of row b contains b's rarest element, so only the rows through it are candidates.
+    if _bitset_limit(n, m, int(column_size[rarest].sum())):
+        return None
+    sup = _gather(by_column.indptr, by_column.indices, rarest)
+    sub = np.repeat(np.arange(n), column_size[rarest])
+    keep = (sup != sub) & (row_size[sup] >= row_size[sub])
+    return _still_contained(sets, _bitsets(sets), row_size, elements, sub[keep], sup[keep])
+
+
+def _containing_another(sets: scipy.sparse.csr_matrix) -> np.ndarray | None:
+    """The rows that contain another row; ``sets`` has distinct, non-empty rows with sorted indices.
+
+    Size by size from the smallest: a row is checked against the rows kept so far (smaller,
+    containing no other) whose rarest element it holds. A row containing any other contains
+    a kept one, so the result is that of all pairs, at the cost of the kept rows only
+    (few on geometric instances). None when the check would exceed the size limits.
+    """
+    n, m = sets.shape
+    if n == 0:
+        return np.zeros(0, dtype=np.int64)
+    if _bitset_limit(n, m, 0):
+        return None
+    row_size, rarest, elements = _rarity(sets)
+    bits = _bitsets(sets)
+    kept = np.zeros(0, dtype=np.int64)
+    dropped = np.zeros(n, dtype=bool)
+    levels = np.argsort(row_size, kind="stable")
+    bounds = np.searchsorted(row_size[levels], np.unique(row_size), side="right")
+    for start, stop in zip(np.r_[0, bounds[:-1]], bounds):
+        level = levels[start:stop]
+        if len(kept):
+            # The kept rows by rarest element, as a CSR index, then the pairs through each element of each row.
+            by_element = kept[np.argsort(rarest[kept], kind="stable")]
+            indptr = np.r_[0, np.cumsum(np.bincount(rarest[kept], minlength=m))]
+            members = _gather(sets.indptr, sets.indices, level)
+            counts = indptr[members + 1] - indptr[members]
+            if counts.sum() > MAX_REDUCTION_PAIRS:
+                log.info("coverage: skipping the exact reductions (%d candidate pairs)", counts.sum())
+                return None
+            sub = _gather(indptr, by_element, members)
+            sup = np.repeat(np.repeat(level, row_size[level]), counts)
+            sub, sup = _still_contained(sets, bits, row_size, elements, sub, sup)
+            dropped[sup] = True
+        kept = np.r_[kept, level[~dropped[level]]]
+    return np.flatnonzero(dropped)
+
+
 def _dominated(sets: scipy.sparse.csr_matrix, keep_subsets: bool) -> np.ndarray | None:
     """Rows of ``sets`` that an exact dominance rule drops; None when the check is skipped.
 
@@ -397,11 +457,15 @@ def _dominated(sets: scipy.sparse.csr_matrix, keep_subsets: bool) -> np.ndarray 
     first = _first_of_equal_rows(sets)
     distinct = np.flatnonzero(first == np.arange(len(first)))
     dropped = np.flatnonzero(first != np.arange(len(first)))
+    if keep_subsets:
+        containing = _containing_another(sets[distinct])
+        if containing is None:
+            return dropped if len(dropped) else None
+        return np.union1d(dropped, distinct[containing])
     pairs = _contained_pairs(sets[distinct])
     if pairs is None:
         return dropped if len(dropped) else None
-    sub, sup = pairs  # distinct rows: every containment is strict
-    return np.union1d(dropped, distinct[np.unique(sup if keep_subsets else sub)])
+    return np.union1d(dropped, distinct[np.unique(pairs[0])])  # distinct rows: every containment is strict
 
 
 @dataclasses.dataclass(frozen=True)
