@@ -1,0 +1,86 @@
+"""How a morph is fitted: :class:`MorphConfig`, whose field help is the command line's help.
+
+Sources of the constants, cited once:
+  [VPM]  Buonomo, Digne & Chaine, "Volume preserving neural shape morphing", SGP 2025, and its reference code
+         (camillebnm/neural_shape_morphing, ``src/loss.py``): the loss weights level-set equation 1e5, Dirichlet
+         1e4, Neumann 10, eikonal 1; the adaptive divergence beta(f) = 1 - exp(-0.1 f^2); Adam at 5e-5.
+  [NISE] Novello et al., "Neural implicit surface evolution", ICCV 2023: V = -(g1 - f) grad f / |grad f|.
+  [SIREN] Sitzmann et al. 2020: sine networks, omega0 = 30.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+from drskel.config import option
+from drskel.errors import InputError
+
+METHODS = ("adaptive", "divfree", "free", "nise")
+
+
+@dataclasses.dataclass(frozen=True)
+class MorphConfig:
+    """Networks, samples, loss weights and schedule of a morph (lengths in the unit box [-1, 1]^d)."""
+
+    method: str = option(
+        "adaptive",
+        "velocity: adaptive = curl D + beta(f) grad u [VPM], divfree = curl D, free = an unconstrained network, "
+        "nise = -(g1 - f) grad f / |grad f| [NISE]",
+        choices=METHODS,
+    )
+    # --- networks [SIREN]
+    width: int = option(128, "neurons per hidden layer of the space-time field f(x, t)")
+    depth: int = option(3, "hidden layers of f")
+    omega0: float = option(30.0, "SIREN frequency of f [SIREN]")
+    velocity_width: int = option(64, "neurons per hidden layer of the velocity network")
+    velocity_depth: int = option(3, "hidden layers of the velocity network")
+    velocity_omega0: float = option(5.0, "SIREN frequency of the velocity network (a smooth flow)")
+    velocity_init_scale: float = option(
+        0.01, "the velocity network's output weights start at this times SIREN's (V ~ 0 at the start, so that the "
+        "level-set equation does not flatten f before V has learnt the motion)")
+    beta: float = option(0.1, "c of the adaptive divergence's weight beta(f) = 1 - exp(-c f^2) [VPM: 0.1]")
+    # --- samples (fixed sizes: Dr.Jit bakes a batch size into its kernels)
+    batch: int = option(4096, "space-time points per step (level-set equation and eikonal)")
+    batch_ends: int = option(1024, "box points at t = 0 and at t = 1 each, per step (Dirichlet and Neumann)")
+    batch_surface: int = option(512, "points on S0 at t = 0 and on S1 at t = 1 each, per step")
+    shell: float = option(0.1, "space-time points fill the box [-1 - shell, 1 + shell]^d")
+    near_fraction: float = option(0.5, "fraction of the space-time points drawn near S0 or S1 (Gaussian offsets)")
+    near_sigma: float = option(0.1, "standard deviation of those offsets")
+    # --- loss weights [VPM] (squared terms)
+    w_lse: float = option(1e5, "weight of mean (d_t f + <grad f, V>)^2 over space-time [VPM]")
+    w_dirichlet: float = option(1e4, "weight of mean (f - g_i)^2 at t = i, box and surface points [VPM]")
+    w_neumann: float = option(10.0, "weight of mean 1 - cos(grad f, grad g_i) at t = i [VPM]")
+    w_eikonal: float = option(1.0, "weight of mean (|grad f| - 1)^2 over space-time [VPM]")
+    # --- schedule
+    pretrain_steps: int = option(300, "steps fitting f(., t) = g0 for every t before the morph (the warm start)")
+    steps: int = option(1500, "Adam steps of the morph")
+    lr: float = option(1e-4, "Adam learning rate at the start (both networks) [VPM: 5e-5]")
+    lr_final: float = option(1e-5, "learning rate at the last step (cosine decay)")
+    velocity_lr_factor: float = option(
+        10.0, "the velocity network's learning rate is this times f's: it starts near 0 and must reach the speed "
+        "of the motion (a translation by 0.8 needs |V| = 0.8) while f only adjusts")
+    # --- volumes
+    keep_scale: bool = option(
+        False, "morph the shapes as given even when their volumes differ (then the drift is reported against the "
+        "linear interpolation of the two volumes); default: scale the larger about its centroid to match")
+    volume_tolerance: float = option(1e-4, "relative volume agreement of the rescaling")
+    seed: int = option(0, "random seed (initialisation and samples)")
+
+    def __post_init__(self):
+        if self.method not in METHODS:
+            raise InputError(f"method: expected one of {', '.join(METHODS)}, got {self.method!r}")
+        for name in ("width", "depth", "velocity_width", "velocity_depth", "batch", "batch_ends", "batch_surface",
+                     "steps"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+                raise InputError(f"{name}: expected a positive integer, got {value!r}")
+        if self.pretrain_steps < 0:
+            raise InputError(f"pretrain_steps: expected >= 0, got {self.pretrain_steps}")
+        if not 0.0 <= self.near_fraction <= 1.0:
+            raise InputError(f"near_fraction: expected a value in [0, 1], got {self.near_fraction}")
+        for name in ("lr", "lr_final", "velocity_lr_factor", "omega0", "velocity_omega0", "near_sigma", "volume_tolerance"):
+            if not getattr(self, name) > 0:
+                raise InputError(f"{name}: expected a positive number, got {getattr(self, name)!r}")
+        for name in ("shell", "beta", "w_lse", "w_dirichlet", "w_neumann", "w_eikonal"):
+            if not getattr(self, name) >= 0:
+                raise InputError(f"{name}: expected a number >= 0, got {getattr(self, name)!r}")

@@ -1,0 +1,256 @@
+"""The morph's networks: a space-time SIREN f(x, t) and a velocity V(x, t), with their jets.
+
+* f: ``MLPSpec(in_dim=d, extra_dim=1)``, the time as the extra input; its level sets S_t = {f(., t) = 0}.
+* V, by method ([VPM], [NISE], see :mod:`drskel.morph.config`):
+
+  - ``adaptive``: one network (x, t) -> (D, u) (D the stream function psi in 2D, a 3-vector potential in 3D,
+    u a scalar), V = curl D + beta(f) grad u with beta(f) = 1 - exp(-c f^2): div V = beta'(f) <grad f, grad u>
+    + beta(f) lap u vanishes on the zero level set (beta(0) = beta'(0) = 0) and nowhere else need;
+  - ``divfree``: (x, t) -> D, V = curl D (div V = 0 everywhere);
+  - ``free``: (x, t) -> V, unconstrained;
+  - ``nise``: no network, V = -(g1 - f) grad f / |grad f|.
+
+  In 2D the curl is the rotated gradient of psi, V = (d_y psi, -d_x psi); in 3D the curl of D.
+
+Everything is plain tensor arithmetic on :class:`drskel.nn.jets.Jet` (one ``dr.backward`` per step).
+A trained morph is a :class:`MorphField`; its time slice :meth:`MorphField.at` is an ordinary
+:class:`~drskel.fields.neural.NeuralField` (the time folded into the first layer's bias), so sampling,
+skeleton extraction and the renderer run on it unchanged.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from pathlib import Path
+
+import drjit as dr
+import numpy as np
+
+from drskel.errors import InputError
+from drskel.nn import jets
+from drskel.nn.spec import MLPSpec
+from drskel.runtime import backend
+
+MORPH_FORMAT = "drskel-morph-1"
+
+
+def field_spec(dim: int, width: int, depth: int, omega0: float) -> MLPSpec:
+    """f: (x, t) -> R."""
+    return MLPSpec(in_dim=dim, out_dim=1, width=width, depth=depth, activation="sine", omega0=omega0, extra_dim=1)
+
+
+def velocity_outputs(method: str, dim: int) -> int:
+    """Outputs of the velocity network: (D, u), D, V, or 0 (nise: no network)."""
+    curl_dim = 1 if dim == 2 else 3
+    return {"adaptive": curl_dim + 1, "divfree": curl_dim, "free": dim, "nise": 0}[method]
+
+
+def velocity_spec(method: str, dim: int, width: int, depth: int, omega0: float) -> MLPSpec | None:
+    outputs = velocity_outputs(method, dim)
+    if outputs == 0:
+        return None
+    return MLPSpec(in_dim=dim, out_dim=outputs, width=width, depth=depth, activation="sine", omega0=omega0,
+                   extra_dim=1)
+
+
+def time_column(t):
+    """(N,) tensor -> (N, 1) tensor (the extra input)."""
+    return type(t)(t.array, (t.shape[0], 1))
+
+
+class FieldJet:
+    """f, grad f ((N, d) and its columns) and d_t f at N space-time points."""
+
+    def __init__(self, spec: MLPSpec, layers, x, t, second_order: bool = False):
+        self.jet = jets.Jet(spec, layers, x, time_column(t), second_order=second_order)
+        self.value = self.jet.value
+        self.grad = self.jet.gradient()
+        self.grad_columns = jets.columns(self.grad)
+        self.dt = self.jet.extra_derivative(0)
+
+
+def beta(f, c: float):
+    """beta(f) = 1 - exp(-c f^2) [VPM] and its derivative beta'(f) = 2 c f exp(-c f^2)."""
+    e = dr.exp(-c * f * f)
+    return 1.0 - e, (2.0 * c) * f * e
+
+
+def _curl_of(jacobian, dim: int):
+    if dim == 2:  # D = psi, its gradient (J[0][0], J[1][0])
+        return [jacobian[1][0], -jacobian[0][0]]
+    return jets.curl(jacobian)
+
+
+def velocity(method: str, dim: int, v_spec: MLPSpec | None, v_layers, x, t, f: FieldJet, c: float = 0.1,
+             g1=None) -> list:
+    """V at the N space-time points, d (N,) components (see the module docstring).
+
+    ``f`` is the field's jet at the same points (for beta(f) and nise), ``g1`` (N,) the target's values (nise).
+    """
+    if method == "nise":
+        if g1 is None:
+            raise ValueError("nise needs g1 at the points")
+        norm = dr.sqrt(dr.maximum(sum(g * g for g in f.grad_columns), 1e-20))
+        scale = -(g1 - f.value) / norm
+        return [scale * g for g in f.grad_columns]
+    jet = jets.Jet(v_spec, v_layers, x, time_column(t))
+    if method == "free":
+        return list(jet.value)
+    jacobian = jet.jacobian()
+    curl = _curl_of(jacobian, dim)
+    if method == "divfree":
+        return curl
+    u_index = v_spec.out_dim - 1
+    weight, _ = beta(f.value, c)
+    return [curl[i] + weight * jacobian[i][u_index] for i in range(dim)]
+
+
+def velocity_divergence(method: str, dim: int, v_spec: MLPSpec, v_layers, x, t, f: FieldJet, c: float = 0.1):
+    """div V from second-order jets (for the tests and diagnostics; ``f`` built with ``second_order``).
+
+    The curl's divergence is the antisymmetric sum of mixed second derivatives (0 to rounding); adaptive adds
+    beta'(f) <grad f, grad u> + beta(f) lap u; free is the trace of its Jacobian.
+    """
+    if method == "nise":
+        raise ValueError("div V of nise is not built (it needs the Hessian of f)")
+    jet = jets.Jet(v_spec, v_layers, x, time_column(t), second_order=True)
+    if method == "free":
+        return jets.divergence(jet.jacobian())
+    like = x
+    count = x.shape[0]
+    # H_k e_j: column j of the Hessian of output k (N, dim)
+    hess = {(k, j): jets.columns(jet.hessian_vector(jets.axis_tensor(count, dim, j, like), k))
+            for k in range(v_spec.out_dim) for j in range(dim)}
+
+    def second(k, i, j):  # d_i d_j D_k
+        return hess[(k, j)][i]
+
+    if dim == 2:
+        div = second(0, 0, 1) - second(0, 1, 0)
+    else:
+        div = (second(2, 0, 1) - second(1, 0, 2)) + (second(0, 1, 2) - second(2, 1, 0)) \
+            + (second(1, 2, 0) - second(0, 2, 1))
+    if method == "divfree":
+        return div
+    u_index = v_spec.out_dim - 1
+    grad_u = jets.columns(jet.gradient(u_index))
+    laplacian = sum(second(u_index, i, i) for i in range(dim))
+    weight, slope = beta(f.value, c)
+    return div + slope * sum(a * b for a, b in zip(f.grad_columns, grad_u)) + weight * laplacian
+
+
+# ---------------------------------------------------------------------- the trained morph
+@dataclasses.dataclass(frozen=True)
+class MorphField:
+    """A trained morph: both networks, their specs and the frame.
+
+    Attributes
+    ----------
+    method : str
+    f_spec, v_spec : MLPSpec (v_spec None for nise)
+    f_params, v_params : numpy.ndarray (flat float64; v_params empty for nise)
+    beta : float
+        c of beta(f).
+    normalization : dict or None
+        The frame of the inputs (:meth:`drskel.io.clouds.Normalization.to_dict` of the source and target when
+        they came from files).
+    target : object or None
+        g1 (nise only: its velocity reads g1), not saved: :func:`load_morph` takes it back as an argument.
+    meta : dict
+        What the run was (volumes, scaling, ...).
+    """
+
+    method: str
+    f_spec: MLPSpec
+    v_spec: MLPSpec | None
+    f_params: np.ndarray
+    v_params: np.ndarray
+    beta: float = 0.1
+    normalization: dict | None = None
+    target: object = None
+    meta: dict = dataclasses.field(default_factory=dict)
+
+    @property
+    def dim(self) -> int:
+        return self.f_spec.in_dim
+
+    def at(self, t: float):
+        """The time slice f(., t) as a :class:`~drskel.fields.neural.NeuralField` (same weights, the time folded
+        into the first bias): it follows the field protocol, so every stage of drskel runs on it."""
+        from drskel.fields.neural import FieldSpec, NeuralField
+
+        spec = self.f_spec
+        named = spec.split(self.f_params)
+        first = named["A1"]
+        named = dict(named, A1=first[:, :spec.in_dim], b1=named["b1"] + first[:, spec.in_dim] * float(t))
+        slice_spec = FieldSpec(dim=spec.in_dim, width=spec.width, depth=spec.depth, activation=spec.activation,
+                               omega0=spec.omega0)
+        return NeuralField(slice_spec, slice_spec.join(named))
+
+    def _evaluate(self, points: np.ndarray, t, want_velocity: bool):
+        points = np.asarray(points, np.float64)
+        if points.ndim != 2 or points.shape[1] != self.dim:
+            raise InputError(f"points: expected an (N, {self.dim}) array, got shape {points.shape}")
+        times = np.broadcast_to(np.asarray(t, np.float64), (len(points),))
+        be = backend.current()
+        T = be.tensor_type()
+        flat = be.float_type()(backend.aligned_copy(self.f_params, np.float32))
+        x = T(backend.aligned_copy(points, np.float32))
+        tt = T(backend.aligned_copy(times, np.float32))
+        f = FieldJet(self.f_spec, jets.unflatten(self.f_spec, flat), x, tt)
+        out = [f.value, f.grad, f.dt]
+        if want_velocity:
+            g1 = None
+            if self.method == "nise":
+                if self.target is None:
+                    raise InputError("this nise morph has no target g1 attached (load_morph(path, target=...))")
+                g1 = T(backend.aligned_copy(self.target.values(points)[0], np.float32))
+            v_layers = None
+            if self.v_spec is not None:
+                v_layers = jets.unflatten(self.v_spec, be.float_type()(backend.aligned_copy(self.v_params, np.float32)))
+            V = velocity(self.method, self.dim, self.v_spec, v_layers, x, tt, f, self.beta, g1)
+            out.append(V)
+        dr.eval(*out)
+        value, grad, dt = (np.asarray(o.numpy(), np.float64) for o in out[:3])
+        vel = np.stack([np.asarray(v.numpy(), np.float64) for v in out[3]], axis=1) if want_velocity else None
+        return value, grad, dt, vel
+
+    def values(self, points: np.ndarray, t, chunk: int = 1 << 16) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """f, grad f and d_t f at (N, d) points and time(s) ``t`` (numpy, float32 evaluation)."""
+        parts = [self._evaluate(points[s:s + chunk], np.broadcast_to(t, (len(points),))[s:s + chunk], False)[:3]
+                 for s in range(0, len(points), chunk)]
+        return tuple(np.concatenate([p[k] for p in parts]) for k in range(3))
+
+    def velocity(self, points: np.ndarray, t, chunk: int = 1 << 16) -> np.ndarray:
+        """V at (N, d) points and time(s) ``t``, (N, d)."""
+        times = np.broadcast_to(t, (len(points),))
+        return np.concatenate([self._evaluate(points[s:s + chunk], times[s:s + chunk], True)[3]
+                               for s in range(0, len(points), chunk)])
+
+    def save(self, path: str | Path) -> None:
+        """Write ``morph.npz``: both networks, their specs, the method, beta, the normalisation and meta."""
+        from drskel.io.files import atomic_write
+
+        meta = {"format": MORPH_FORMAT, "method": self.method, "beta": self.beta,
+                "f_spec": dataclasses.asdict(self.f_spec),
+                "v_spec": None if self.v_spec is None else dataclasses.asdict(self.v_spec),
+                "normalization": self.normalization, "meta": self.meta}
+        with atomic_write(path, "wb") as f:
+            np.savez(f, f_params=self.f_params, v_params=self.v_params, meta=np.array(json.dumps(meta, default=float)))
+
+
+def load_morph(path: str | Path, target=None) -> MorphField:
+    """Read a ``morph.npz`` written by :meth:`MorphField.save` (``target``: g1, needed by a nise morph's V)."""
+    try:
+        with np.load(path, allow_pickle=False) as data:
+            meta = json.loads(str(data["meta"]))
+            f_params, v_params = np.asarray(data["f_params"], np.float64), np.asarray(data["v_params"], np.float64)
+        if meta.get("format") != MORPH_FORMAT:
+            raise KeyError("format")
+    except (OSError, KeyError, ValueError, EOFError) as error:
+        raise InputError(f"{path}: not a drskel morph file ({type(error).__name__}: {error}); expected morph.npz "
+                         "written by python -m drskel.morph") from None
+    v_spec = None if meta["v_spec"] is None else MLPSpec(**meta["v_spec"])
+    return MorphField(meta["method"], MLPSpec(**meta["f_spec"]), v_spec, f_params, v_params, meta["beta"],
+                      meta["normalization"], target, meta["meta"])

@@ -1,0 +1,353 @@
+"""The two shapes of a morph as targets g0, g1: signed distances evaluated in numpy (float64), any kind of field.
+
+A target has ``dim``, ``name``, ``values(points) -> (u, grad)`` ((N,), (N, dim), float64) and ``volume`` (the
+exact volume when known, else None). Wrappers: :class:`AnalyticTarget` (any field of
+:mod:`drskel.fields.analytic`, or any object of the field protocol), :class:`FieldTarget` (a fitted
+:class:`~drskel.fields.neural.NeuralField`), and exact SDFs the analytic module lacks: :class:`Ellipse` (2D),
+:class:`OrientedBox` (a rotated square or cube), :class:`Cylinder` (3D, capped), :class:`Polygon` (2D outlines,
+e.g. a font glyph). :class:`Scaled` rescales a target about a point (the volume matching of unequal shapes).
+
+:data:`BUILTIN` names the shapes the command line and the benchmark take by name.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from typing import Callable
+
+import numpy as np
+
+from drskel.errors import InputError
+
+_TINY = 1e-12
+
+
+def _normalized(v: np.ndarray) -> np.ndarray:
+    return v / np.maximum(np.linalg.norm(v, axis=-1, keepdims=True), _TINY)
+
+
+def _box_sdf(p: np.ndarray, half: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Exact SDF of the axis-aligned box |p_i| <= half_i and its gradient, numpy."""
+    sign = np.where(p < 0, -1.0, 1.0)
+    q = np.abs(p) - half
+    outside = np.maximum(q, 0.0)
+    dist_out = np.linalg.norm(outside, axis=1)
+    deepest = np.argmax(q, axis=1)
+    inside = q[np.arange(len(p)), deepest]
+    u = np.where(dist_out > 0, dist_out, inside)
+    grad_in = np.zeros_like(p)
+    grad_in[np.arange(len(p)), deepest] = 1.0
+    grad = np.where((dist_out > 0)[:, None], outside / np.maximum(dist_out, _TINY)[:, None], grad_in) * sign
+    return u, grad
+
+
+def _checked(points: np.ndarray, dim: int) -> np.ndarray:
+    points = np.asarray(points, np.float64)
+    if points.ndim != 2 or points.shape[1] != dim:
+        raise InputError(f"points: expected an (N, {dim}) array, got shape {points.shape}")
+    return points
+
+
+@dataclasses.dataclass(frozen=True)
+class AnalyticTarget:
+    """Any field of the per-lane protocol (``eval_dr``), evaluated in float64 by :func:`drskel.fields.analytic.evaluate`."""
+
+    sdf: object
+    name: str = "field"
+    volume: float | None = None
+
+    @property
+    def dim(self) -> int:
+        return self.sdf.dim
+
+    def values(self, points):
+        from drskel.fields.analytic import evaluate
+
+        u, grad = evaluate(self.sdf, _checked(points, self.dim), double=True)
+        return np.asarray(u, np.float64), np.asarray(grad, np.float64)
+
+
+@dataclasses.dataclass(frozen=True)
+class FieldTarget:
+    """A fitted neural field (its unit-box frame), evaluated by its jets."""
+
+    field: object
+    name: str = "field"
+    volume: float | None = None
+
+    @property
+    def dim(self) -> int:
+        return self.field.dim
+
+    def values(self, points):
+        values = self.field.values(_checked(points, self.dim))
+        return values.u, values.grad
+
+
+@dataclasses.dataclass(frozen=True)
+class Ellipse:
+    """Exact SDF of an axis-aligned ellipse (2D): closest point by Newton on the angle parameter."""
+
+    center: tuple[float, float]
+    axes: tuple[float, float]
+    name: str = "ellipse"
+    dim: int = dataclasses.field(default=2, init=False)
+
+    @property
+    def volume(self) -> float:
+        return math.pi * self.axes[0] * self.axes[1]
+
+    def values(self, points):
+        p = _checked(points, 2) - np.asarray(self.center)
+        a, b = self.axes
+        sign = np.where(p < 0, -1.0, 1.0)
+        q = np.abs(p)
+        best, closest = np.full(len(q), np.inf), np.zeros_like(q)
+        # Newton from several starts (inside, the distance to the curve has several stationary points)
+        for start in (np.arctan2(a * q[:, 1], b * q[:, 0]), *[np.full(len(q), k * math.pi / 8) for k in range(5)]):
+            theta = start
+            for _ in range(30):
+                c, s = np.cos(theta), np.sin(theta)
+                dx, dy = a * c - q[:, 0], b * s - q[:, 1]
+                # d/dtheta of |e(theta) - q|^2 / 2 and its derivative
+                g = -a * s * dx + b * c * dy
+                h = (a * s) ** 2 + (b * c) ** 2 - a * c * dx - b * s * dy
+                theta = np.clip(theta - g / np.where(h > _TINY, h, 1.0), 0.0, math.pi / 2)
+            point = np.stack([a * np.cos(theta), b * np.sin(theta)], axis=1)
+            dist = np.linalg.norm(q - point, axis=1)
+            better = dist < best
+            best = np.where(better, dist, best)
+            closest[better] = point[better]
+        dist = best
+        inside = (q[:, 0] / a) ** 2 + (q[:, 1] / b) ** 2 < 1.0
+        u = np.where(inside, -dist, dist)
+        # the outward normal at the closest point (also where the point is on the curve)
+        normal = _normalized(np.stack([closest[:, 0] / a ** 2, closest[:, 1] / b ** 2], axis=1))
+        return u, normal * sign
+
+
+@dataclasses.dataclass(frozen=True)
+class OrientedBox:
+    """Exact SDF of a box of ``half_sizes`` rotated by ``angle`` radians about its centre (about z in 3D)."""
+
+    center: tuple[float, ...]
+    half_sizes: tuple[float, ...]
+    angle: float = 0.0
+    name: str = "box"
+
+    @property
+    def dim(self) -> int:
+        return len(self.center)
+
+    @property
+    def volume(self) -> float:
+        return float(np.prod(2.0 * np.asarray(self.half_sizes)))
+
+    def _rotation(self) -> np.ndarray:
+        c, s = math.cos(self.angle), math.sin(self.angle)
+        rotation = np.eye(self.dim)
+        rotation[:2, :2] = [[c, -s], [s, c]]
+        return rotation
+
+    def values(self, points):
+        rotation = self._rotation()
+        local = (_checked(points, self.dim) - np.asarray(self.center)) @ rotation  # R^T (x - c)
+        u, grad = _box_sdf(local, np.asarray(self.half_sizes, np.float64))
+        return u, grad @ rotation.T
+
+
+@dataclasses.dataclass(frozen=True)
+class Cylinder:
+    """Exact SDF of a capped cylinder along z: ``radius``, ``half_height``."""
+
+    center: tuple[float, float, float]
+    radius: float
+    half_height: float
+    name: str = "cylinder"
+    dim: int = dataclasses.field(default=3, init=False)
+
+    @property
+    def volume(self) -> float:
+        return math.pi * self.radius ** 2 * 2.0 * self.half_height
+
+    def values(self, points):
+        p = _checked(points, 3) - np.asarray(self.center)
+        rho = np.linalg.norm(p[:, :2], axis=1)
+        u, g = _box_sdf(np.stack([rho, p[:, 2]], axis=1), np.array([self.radius, self.half_height]))
+        radial = p[:, :2] / np.maximum(rho, _TINY)[:, None]
+        return u, np.concatenate([g[:, :1] * radial, g[:, 1:]], axis=1)
+
+
+@dataclasses.dataclass(frozen=True)
+class Polygon:
+    """Exact SDF of a planar region bounded by closed polylines (even-odd inside), e.g. a glyph's outline."""
+
+    contours: tuple
+    name: str = "polygon"
+    dim: int = dataclasses.field(default=2, init=False)
+
+    @property
+    def volume(self) -> float:
+        total = 0.0
+        for c in self.contours:
+            c = np.asarray(c)
+            nxt = np.roll(c, -1, axis=0)
+            total += 0.5 * np.sum(c[:, 0] * nxt[:, 1] - nxt[:, 0] * c[:, 1])
+        return abs(total)
+
+    def values(self, points):
+        p = _checked(points, 2)
+        a = np.concatenate([np.asarray(c) for c in self.contours])
+        b = np.concatenate([np.roll(np.asarray(c), -1, axis=0) for c in self.contours])
+        u = np.empty(len(p))
+        grad = np.empty_like(p)
+        for start in range(0, len(p), 2048):
+            x = p[start:start + 2048, None, :]
+            ab = b - a
+            w = np.clip(np.sum((x - a) * ab, axis=2) / np.maximum(np.sum(ab * ab, axis=1), _TINY), 0.0, 1.0)
+            offset = x - (a + w[..., None] * ab)
+            dist = np.linalg.norm(offset, axis=2)
+            nearest = np.argmin(dist, axis=1)
+            rows = np.arange(len(nearest))
+            d = dist[rows, nearest]
+            # even-odd crossing count of a horizontal ray
+            ya, yb = a[None, :, 1], b[None, :, 1]
+            straddles = (ya > x[:, :, 1]) != (yb > x[:, :, 1])
+            cross_x = a[None, :, 0] + (x[:, :, 1] - ya) / np.where(yb != ya, yb - ya, 1.0) * (b[None, :, 0] - a[None, :, 0])
+            inside = np.count_nonzero(straddles & (x[:, :, 0] < cross_x), axis=1) % 2 == 1
+            sign = np.where(inside, -1.0, 1.0)
+            u[start:start + len(d)] = sign * d
+            grad[start:start + len(d)] = sign[:, None] * offset[rows, nearest] / np.maximum(d, _TINY)[:, None]
+        return u, grad
+
+
+@dataclasses.dataclass(frozen=True)
+class Scaled:
+    """``target`` scaled by ``factor`` about ``center``: g(x) = factor * target(center + (x - center) / factor)."""
+
+    target: object
+    center: tuple[float, ...]
+    factor: float
+
+    @property
+    def dim(self) -> int:
+        return self.target.dim
+
+    @property
+    def name(self) -> str:
+        return self.target.name
+
+    @property
+    def volume(self) -> float | None:
+        volume = self.target.volume
+        return None if volume is None else volume * self.factor ** self.dim
+
+    def values(self, points):
+        c = np.asarray(self.center, np.float64)
+        u, grad = self.target.values(c + (_checked(points, self.dim) - c) / self.factor)
+        return self.factor * u, grad
+
+
+# ---------------------------------------------------------------------- grids, volumes, surface points
+def grid_points(dim: int, resolution: int, lo: float = -1.0, hi: float = 1.0) -> np.ndarray:
+    """Cell centres of a resolution^dim grid of [lo, hi]^dim, (resolution^dim, dim), in meshgrid 'ij' order."""
+    axis = lo + (np.arange(resolution) + 0.5) * (hi - lo) / resolution
+    return np.stack(np.meshgrid(*([axis] * dim), indexing="ij"), axis=-1).reshape(-1, dim)
+
+
+def grid_volume(values: Callable[[np.ndarray], np.ndarray], dim: int, resolution: int, chunk: int = 1 << 18) -> float:
+    """Volume of {values < 0} in [-1, 1]^dim by counting cell centres (``values``: points -> (N,) values)."""
+    axis = -1.0 + (np.arange(resolution) + 0.5) * 2.0 / resolution
+    inside = 0
+    rows = resolution ** (dim - 1)
+    per = max(1, chunk // resolution)
+    for start in range(0, rows, per):
+        index = np.arange(start, min(rows, start + per))
+        lead = np.stack(np.unravel_index(index, (resolution,) * (dim - 1)), axis=1)
+        pts = np.concatenate([np.repeat(axis[lead], resolution, axis=0),
+                              np.tile(axis, len(index))[:, None]], axis=1)
+        inside += int(np.count_nonzero(values(pts) < 0))
+    return inside * (2.0 / resolution) ** dim
+
+
+def target_volume(target, resolution: int) -> float:
+    """The exact volume of ``target`` when it has one, else its grid count at ``resolution``."""
+    if target.volume is not None:
+        return float(target.volume)
+    return grid_volume(lambda p: target.values(p)[0], target.dim, resolution)
+
+
+def centroid(target, resolution: int) -> np.ndarray:
+    """Centroid of {g < 0} by a grid count."""
+    points = grid_points(target.dim, resolution)
+    inside = target.values(points)[0] < 0
+    if not inside.any():
+        raise InputError(f"{target.name}: the shape is empty in the box [-1, 1]^{target.dim} (no point with g < 0)")
+    return points[inside].mean(axis=0)
+
+
+def surface_points(target, count: int, seed: int = 0, band: float = 1e-3) -> np.ndarray:
+    """``count`` points on {g = 0}: box points Newton-projected (x <- x - g grad g), kept where |g| < band."""
+    rng = np.random.default_rng(seed)
+    found = []
+    total = 0
+    for _ in range(50):
+        p = rng.uniform(-1.0, 1.0, (4 * count, target.dim))
+        for _ in range(6):
+            u, grad = target.values(p)
+            p = p - (u / np.maximum(np.sum(grad * grad, axis=1), _TINY))[:, None] * grad
+        u, _ = target.values(p)
+        keep = p[(np.abs(u) < band) & np.all(np.abs(p) <= 1.0, axis=1)]
+        found.append(keep)
+        total += len(keep)
+        if total >= count:
+            break
+    points = np.concatenate(found)
+    if len(points) < count:
+        raise InputError(f"{target.name}: found {len(points)} of {count} points on its zero level set in the box; "
+                         "is it a signed distance with a surface inside [-1, 1]^d?")
+    return points[rng.permutation(len(points))[:count]]
+
+
+# ---------------------------------------------------------------------- built-in shapes
+def _disk(center, radius, name):
+    from drskel.fields.analytic import Sphere
+
+    return AnalyticTarget(Sphere(tuple(center), radius), name, math.pi * radius ** 2 if len(center) == 2
+                          else 4.0 / 3.0 * math.pi * radius ** 3)
+
+
+def _torus(name):
+    from drskel.fields.analytic import Torus
+
+    major, minor = 0.45, 0.2
+    return AnalyticTarget(Torus(major, minor), name, 2.0 * math.pi ** 2 * major * minor ** 2)
+
+
+#: Shapes by name: the benchmark's pairs (2D: a disk translated by 0.8, a square and the square rotated 45°,
+#: the disk of radius 0.3 and an ellipse of its area; 3D likewise, and a cylinder and a torus of one volume).
+BUILTIN: dict[str, Callable[[], object]] = {
+    "disk": lambda: _disk((-0.4, 0.0), 0.3, "disk"),
+    "disk-right": lambda: _disk((0.4, 0.0), 0.3, "disk-right"),
+    "disk0": lambda: _disk((0.0, 0.0), 0.3, "disk0"),
+    "ellipse": lambda: Ellipse((0.0, 0.0), (0.5, 0.18), "ellipse"),
+    "square": lambda: OrientedBox((0.0, 0.0), (0.35, 0.35), 0.0, "square"),
+    "square45": lambda: OrientedBox((0.0, 0.0), (0.35, 0.35), math.pi / 4, "square45"),
+    "sphere": lambda: _disk((-0.4, 0.0, 0.0), 0.35, "sphere"),
+    "sphere-right": lambda: _disk((0.4, 0.0, 0.0), 0.35, "sphere-right"),
+    "cube": lambda: OrientedBox((0.0, 0.0, 0.0), (0.35, 0.35, 0.35), 0.0, "cube"),
+    "cube45": lambda: OrientedBox((0.0, 0.0, 0.0), (0.35, 0.35, 0.35), math.pi / 4, "cube45"),
+    # volume 2 pi^2 R r^2 of the torus (R 0.45, r 0.2) = pi rho^2 2h with rho 0.3, h = pi R r^2 / rho^2
+    "cylinder": lambda: Cylinder((0.0, 0.0, 0.0), 0.3, math.pi * 0.45 * 0.2 ** 2 / 0.3 ** 2, "cylinder"),
+    "torus": lambda: _torus("torus"),
+}
+# the ellipse's axes a b = 0.09 = 0.3^2: the area of disk0
+assert abs(0.5 * 0.18 - 0.3 ** 2) < 1e-12
+
+
+def builtin(name: str):
+    """The built-in shape ``name`` (:data:`BUILTIN`)."""
+    if name not in BUILTIN:
+        raise InputError(f"unknown built-in shape {name!r}; expected one of {', '.join(BUILTIN)}")
+    return BUILTIN[name]()

@@ -1,0 +1,223 @@
+"""drskel.morph: float64 finite-difference checks of the space-time field's and the velocities' jets, of div V
+and of the parameter gradient of every loss term; the exact shapes; a short morph; the command line."""
+
+import json
+import subprocess
+import sys
+
+import drjit as dr
+import numpy as np
+import pytest
+
+from drskel.errors import InputError
+from drskel.morph import losses, shapes
+from drskel.morph.config import MorphConfig
+from drskel.morph.fit import Batch, match_volumes, morph_loss
+from drskel.morph.model import FieldJet, MorphField, field_spec, load_morph, velocity, velocity_divergence, velocity_spec
+from drskel.nn import jets
+from drskel.nn.spec import init_params
+from tests.fd import assert_close, check_parameter_gradient, flat64, jacobian_fd, tensor64, to_numpy
+
+METHODS = ("adaptive", "divfree", "free")
+
+
+def nets(method, dim, seed=0):
+    # omega0 = 3 keeps the sine networks smooth at the FD step; perturbed weights exercise every derivative.
+    f_spec = field_spec(dim, 12, 2, 3.0)
+    v_spec = velocity_spec(method, dim, 10, 2, 3.0)
+    rng = np.random.default_rng(seed + 1)
+    f = init_params(f_spec, seed) + rng.normal(0.0, 0.2, f_spec.param_count)
+    v = None if v_spec is None else init_params(v_spec, seed + 2) + rng.normal(0.0, 0.2, v_spec.param_count)
+    return f_spec, v_spec, f, v
+
+
+def space_time(count, dim, seed=2):
+    rng = np.random.default_rng(seed)
+    return rng.uniform(-0.8, 0.8, (count, dim)), rng.uniform(0.0, 1.0, count)
+
+
+def field_jet(spec, f, x, t, second_order=False):
+    return FieldJet(spec, jets.unflatten(spec, flat64(f)), tensor64(x), tensor64(t), second_order)
+
+
+def velocity_at(method, dim, f_spec, v_spec, f, v, x, t, beta=0.1, g1=None):
+    fj = field_jet(f_spec, f, x, t)
+    layers = None if v_spec is None else jets.unflatten(v_spec, flat64(v))
+    return to_numpy(velocity(method, dim, v_spec, layers, tensor64(x), tensor64(t), fj, beta,
+                             None if g1 is None else tensor64(g1)))
+
+
+@pytest.mark.parametrize("dim", (2, 3))
+def test_field_jet_time_and_space_derivatives(dim):
+    f_spec, _, f, _ = nets("free", dim)
+    x, t = space_time(30, dim)
+    fj = field_jet(f_spec, f, x, t)
+
+    def value(p, tt=t):
+        return to_numpy(field_jet(f_spec, f, p, tt).value)
+
+    assert_close(fj.grad, jacobian_fd(value, x), what="grad f")
+    dt = (value(x, t + 1e-6) - value(x, t - 1e-6)) / 2e-6
+    assert_close(fj.dt, dt, what="d_t f")
+
+
+@pytest.mark.parametrize("method", METHODS)
+@pytest.mark.parametrize("dim", (2, 3))
+def test_velocity_and_its_divergence_match_finite_differences(method, dim):
+    f_spec, v_spec, f, v = nets(method, dim)
+    x, t = space_time(24, dim)
+    V = velocity_at(method, dim, f_spec, v_spec, f, v, x, t)
+    # the curl part against FD of the potential network's outputs
+    if method != "free":
+        def potential(p):
+            return to_numpy(jets.Jet(v_spec, jets.unflatten(v_spec, flat64(v)), tensor64(p),
+                                     tensor64(t[:, None])).value).reshape(len(p), -1)
+
+        E = jacobian_fd(potential, x)  # E[n, k, i] = dD_k / dx_i
+        if dim == 2:
+            curl = np.stack([E[:, 0, 1], -E[:, 0, 0]], axis=1)
+        else:
+            curl = np.stack([E[:, 2, 1] - E[:, 1, 2], E[:, 0, 2] - E[:, 2, 0], E[:, 1, 0] - E[:, 0, 1]], axis=1)
+        if method == "divfree":
+            assert_close(V, curl, what="curl D")
+        else:
+            fv = to_numpy(field_jet(f_spec, f, x, t).value)
+            beta = 1.0 - np.exp(-0.1 * fv ** 2)
+            assert_close(V, curl + beta[:, None] * E[:, -1, :], what="curl D + beta grad u")
+    # div V from the second-order jets against the FD trace of V's Jacobian
+    fj = field_jet(f_spec, f, x, t, second_order=True)
+    div = to_numpy(velocity_divergence(method, dim, v_spec, jets.unflatten(v_spec, flat64(v)), tensor64(x),
+                                       tensor64(t), fj))
+    fd = np.trace(jacobian_fd(lambda p: velocity_at(method, dim, f_spec, v_spec, f, v, p, t), x), axis1=1, axis2=2)
+    assert_close(div, fd, rtol=1e-5, atol=1e-6, what="div V")
+    scale = max(1.0, np.abs(V).max())
+    if method == "divfree":
+        # the divergence of the built curl is 0 to rounding (float64), everywhere
+        assert np.abs(div).max() < 1e-11 * scale
+    elif method == "free":
+        assert np.abs(div).max() > 1e-3
+
+
+@pytest.mark.parametrize("dim", (2, 3))
+def test_adaptive_divergence_vanishes_on_the_zero_level_set_only(dim):
+    f_spec, v_spec, f, v = nets("adaptive", dim, seed=4)
+    x, t = space_time(200, dim, seed=5)
+    # Newton-project the points onto f(., t) = 0 (float64)
+    for _ in range(30):
+        fj = field_jet(f_spec, f, x, t)
+        value, grad = to_numpy(fj.value), to_numpy(fj.grad)
+        x = x - (value / np.maximum(np.sum(grad ** 2, axis=1), 1e-12))[:, None] * grad
+    value = to_numpy(field_jet(f_spec, f, x, t).value)
+    on = np.abs(value) < 1e-12
+    assert on.sum() > 50
+    x, t = x[on], t[on]
+
+    def div_at(p):
+        fj = field_jet(f_spec, f, p, t, second_order=True)
+        return to_numpy(velocity_divergence("adaptive", dim, v_spec, jets.unflatten(v_spec, flat64(v)),
+                                            tensor64(p), tensor64(t), fj))
+
+    fd = np.trace(jacobian_fd(lambda p: velocity_at("adaptive", dim, f_spec, v_spec, f, v, p, t), x), axis1=1, axis2=2)
+    assert np.abs(fd).max() < 1e-6 and np.abs(div_at(x)).max() < 1e-10
+    off = div_at(x + 0.3 * np.random.default_rng(0).normal(size=x.shape))  # beta(f) grad u is not div-free off it
+    assert np.abs(off).max() > 1e-4
+
+
+def batch64(method, dim, seed=3):
+    rng = np.random.default_rng(seed)
+    x, t = space_time(20, dim, seed)
+    xe = rng.uniform(-0.8, 0.8, (16, dim))
+    te = np.repeat([0.0, 1.0], 8)
+    ge = rng.normal(0.0, 0.3, 16)
+    grad_ge = rng.normal(size=(16, dim))
+    g1 = rng.normal(0.0, 0.3, 20) if method == "nise" else None
+    return Batch(tensor64(x), tensor64(t), None if g1 is None else tensor64(g1), tensor64(xe), tensor64(te),
+                 tensor64(ge), jets.columns(tensor64(grad_ge)))
+
+
+@pytest.mark.parametrize("method", METHODS + ("nise",))
+@pytest.mark.parametrize("dim", (2, 3))
+def test_parameter_gradient_of_each_loss_term(method, dim):
+    f_spec, v_spec, f, v = nets(method, dim, seed=6)
+    params = f if v is None else np.concatenate([f, v])
+    config = MorphConfig(method=method)
+    batch = batch64(method, dim)
+    split = f_spec.param_count
+
+    def term(name):
+        def loss(flat):
+            UInt = dr.uint32_array_t(type(flat))
+            f_flat = dr.gather(type(flat), flat, dr.arange(UInt, split))
+            v_flat = None if v is None else dr.gather(type(flat), flat, dr.arange(UInt, split, len(params)))
+            total, terms = morph_loss(config, dim, f_spec, v_spec, f_flat, v_flat, batch)
+            return total if name == "total" else terms[name]
+        return loss
+
+    for name in (*losses.TERMS, "total"):
+        check_parameter_gradient(term(name), params, count=12, rtol=1e-5, atol=1e-7 if name != "total" else 1e-4,
+                                 what=f"{method} {dim}D {name}")
+
+
+# ---------------------------------------------------------------------- exact shapes
+def test_exact_shapes_are_signed_distances_with_their_gradients():
+    rng = np.random.default_rng(0)
+    p2, p3 = rng.uniform(-0.9, 0.9, (400, 2)), rng.uniform(-0.9, 0.9, (400, 3))
+    square = [[-0.3, -0.3], [0.3, -0.3], [0.3, 0.3], [-0.3, 0.3]]
+    cases = [(shapes.builtin("ellipse"), p2), (shapes.builtin("square45"), p2), (shapes.builtin("cylinder"), p3),
+             (shapes.Polygon((np.array(square),)), p2), (shapes.builtin("cube45"), p3)]
+    for target, p in cases:
+        u, grad = target.values(p)
+        # |grad| = 1 and the gradient is the derivative (away from the medial axis, where the SDF has kinks)
+        assert np.allclose(np.linalg.norm(grad, axis=1), 1.0, atol=1e-6), target.name
+        fd = jacobian_fd(lambda q: target.values(q)[0], p, eps=1e-7)
+        smooth = np.linalg.norm(fd - grad, axis=1) < 1e-4
+        assert smooth.mean() > 0.95, target.name
+        # a point moved by -u along the gradient lands on the surface
+        on = p - u[:, None] * grad
+        assert np.abs(target.values(on)[0]).max() < 1e-6, target.name
+    # the polygon of a square is the box
+    box_u = shapes.OrientedBox((0.0, 0.0), (0.3, 0.3)).values(p2)[0]
+    assert np.allclose(shapes.Polygon((np.array(square),)).values(p2)[0], box_u, atol=1e-12)
+    # exact volumes against grid counts
+    for name in ("ellipse", "square45", "disk"):
+        target = shapes.builtin(name)
+        count = shapes.grid_volume(lambda q: target.values(q)[0], 2, 512)
+        assert abs(count / target.volume - 1) < 5e-3, name  # the 45° square's corners: 0.34 % at 512^2
+    assert abs(shapes.builtin("cylinder").volume / shapes.builtin("torus").volume - 1) < 1e-12
+
+
+def test_unequal_volumes_are_matched_to_1e_4():
+    small, large = shapes.builtin("disk0"), shapes.builtin("square")
+    g0, g1, scaling = match_volumes(small, large)
+    assert scaling.scaled == "target" and scaling.relative_difference <= 1e-4
+    assert abs(g1.volume / g0.volume - 1) <= 1e-4
+    # by grid counts when a volume is unknown
+    unknown = shapes.AnalyticTarget(shapes.builtin("disk").sdf, "disk", None)
+    g0, g1, scaling = match_volumes(unknown, shapes.builtin("square"))
+    assert scaling.relative_difference <= 1e-4
+    g0, g1, scaling = match_volumes(small, large, keep_scale=True)
+    assert scaling.scaled is None and g1 is large
+
+
+def test_time_slice_is_a_neural_field_with_the_same_values():
+    f_spec, v_spec, f, v = nets("adaptive", 2)
+    morph = MorphField("adaptive", f_spec, v_spec, f, v)
+    x, _ = space_time(50, 2)
+    value, grad, _ = morph.values(x, 0.3)
+    sliced = morph.at(0.3).values(x)
+    assert np.allclose(sliced.u, value, atol=1e-5) and np.allclose(sliced.grad, grad, atol=1e-4)
+    from drskel.fields.analytic import evaluate
+
+    u, g = evaluate(morph.at(0.3), x)  # the per-lane protocol (cooperative vectors)
+    assert np.allclose(u, value, atol=1e-4) and np.allclose(g, grad, atol=1e-3)
+
+
+def test_morph_file_round_trip(tmp_path):
+    f_spec, v_spec, f, v = nets("divfree", 3)
+    morph = MorphField("divfree", f_spec, v_spec, f, v, 0.1, None, None, {"source": "a"})
+    morph.save(tmp_path / "morph.npz")
+    back = load_morph(tmp_path / "morph.npz")
+    assert back.f_spec == f_spec and back.v_spec == v_spec and np.array_equal(back.v_params, v)
+    (tmp_path / "bad.npz").write_bytes(b"nope")
+    with pytest.raises(InputError, match="not a drskel morph file"):
+        load_morph(tmp_path / "bad.npz")
