@@ -221,3 +221,108 @@ def test_morph_file_round_trip(tmp_path):
     (tmp_path / "bad.npz").write_bytes(b"nope")
     with pytest.raises(InputError, match="not a drskel morph file"):
         load_morph(tmp_path / "bad.npz")
+
+
+# ---------------------------------------------------------------------- the command line
+def run_cli(*args, cwd):
+    return subprocess.run([sys.executable, "-m", "drskel.morph", *args], cwd=cwd, capture_output=True, text=True,
+                          timeout=600)
+
+
+TINY = ["--threads", "1", "--width", "16", "--depth", "2", "--velocity-width", "16", "--velocity-depth", "2",
+        "--batch", "256", "--batch-ends", "64", "--batch-surface", "32", "--pretrain-steps", "5", "--frames", "3"]
+
+
+def test_cli_end_to_end_writes_every_output(tmp_path):
+    result = run_cli("disk", "ellipse", "--out", "run", "--steps", "10", *TINY, cwd=tmp_path)
+    assert result.returncode == 0, result.stderr
+    out = tmp_path / "run"
+    for name in ("morph.npz", "morph.json", "volume.csv", "volume.png", "trajectories.png", "frames.png",
+                 "losses.csv", "morph.gif", "frames/t_0.50.svg"):
+        assert (out / name).exists(), name
+    summary = json.loads((out / "morph.json").read_text())
+    assert [frame["t"] for frame in summary["frames"]] == [0.0, 0.5, 1.0]
+    assert all(len(frame["betti"]) == 2 for frame in summary["frames"] if "betti" in frame)
+    # the disk (r 0.3, off centre) and the ellipse have one area: nothing was scaled
+    assert summary["volume_matching"]["scaled"] is None
+    assert not list(tmp_path.glob(".run.tmp-*"))  # the temp folder was moved into place
+    morph = load_morph(out / "morph.npz")
+    assert morph.method == "adaptive" and morph.at(0.5).dim == 2
+
+
+def test_cli_interrupt_writes_a_checkpoint_and_resumes(tmp_path):
+    import signal
+    import time
+
+    args = ["disk", "square", "--out", "run", "--steps", "100000", *TINY]
+    process = subprocess.Popen([sys.executable, "-m", "drskel.morph", *args], cwd=tmp_path,
+                               stderr=subprocess.PIPE, text=True)
+    deadline = time.time() + 300
+    seen = ""
+    while time.time() < deadline:  # wait for the morph's first progress line
+        line = process.stderr.readline()
+        seen += line
+        if line.startswith("step") and "/100000" in line:
+            break
+    process.send_signal(signal.SIGTERM)
+    rest = process.communicate(timeout=300)[1]
+    assert process.returncode == 130, seen + rest
+    assert (tmp_path / "run" / "checkpoint.npz").exists() and "--resume" in rest
+    # the scaling of unequal areas is said
+    result = run_cli("disk", "square", "--out", "run", "--steps", "3", *TINY, "--resume", "run/checkpoint.npz",
+                     cwd=tmp_path)
+    assert result.returncode == 2 and "other options" in result.stderr  # --steps differs from the checkpoint's
+
+
+@pytest.mark.parametrize("args,message", [
+    (["nothing-here.xyz", "disk"], "no such file"),
+    (["disk", "sphere"], "2D and a 3D"),
+])
+def test_bad_shapes_exit_2_with_one_message(tmp_path, args, message):
+    result = run_cli(*args, "--out", "run", "--threads", "1", cwd=tmp_path)
+    assert result.returncode == 2, result.stderr
+    assert message in result.stderr and "Traceback" not in result.stderr
+
+
+@pytest.mark.parametrize("args,message", [
+    (["disk", "disk", "--frames", "1"], "frames"),
+    (["disk", "disk", "--method", "magic"], "invalid choice"),
+    (["disk", "disk", "--steps", "0"], "steps"),
+    (["disk"], "both SOURCE and TARGET"),
+])
+def test_bad_options_exit_2_with_one_message(tmp_path, capsys, args, message):
+    from drskel.cli.morph import main
+
+    with pytest.raises(SystemExit) as exit_info:  # these fail before the backend is touched
+        main([*args, "--out", str(tmp_path / "run")])
+    assert exit_info.value.code == 2
+    err = capsys.readouterr().err
+    assert message in err and err.count("error:") == 1
+
+
+def tiny_config(**overrides):
+    settings = dict(width=16, depth=2, velocity_width=16, velocity_depth=2, batch=256, batch_ends=64, batch_surface=32,
+                    pretrain_steps=4, steps=8)
+    return MorphConfig(**{**settings, **overrides})
+
+
+@pytest.mark.parametrize("stop_at", ["pretrain", "morph"])
+def test_interrupted_morph_resumes_to_the_same_weights(stop_at):
+    import threading
+
+    from drskel.morph.api import morph
+
+    config = tiny_config()
+    whole = morph("disk", "disk-right", None, config, frames=2, skeletons=False)
+    stop = threading.Event()
+
+    def halt(step, row):
+        if step == 2:
+            stop.set()
+
+    hooks = {"pretrain_callback": halt} if stop_at == "pretrain" else {"callback": halt}
+    cut = morph("disk", "disk-right", None, config, frames=2, skeletons=False, stop=stop, **hooks)
+    assert cut.checkpoint is not None and cut.checkpoint.meta["phase"] == stop_at
+    resumed = morph("disk", "disk-right", None, config, frames=2, skeletons=False, resume=cut.checkpoint)
+    assert np.array_equal(resumed.morph.f_params, whole.morph.f_params)
+    assert np.array_equal(resumed.morph.v_params, whole.morph.v_params)

@@ -1,0 +1,225 @@
+"""Benchmark of drskel.morph (issue 14): pairs of exact shapes with known volumes, one evaluator independent of
+training (it reads each run's morph.npz and the exact SDFs, nothing of the fit).
+
+    PYTHONPATH=. python scripts/bench_morph.py --out out/bench_morph [--pairs translation ellipse ...]
+        [--methods adaptive nise] [--threads 1] [--evaluate-only]
+
+Writes ``bench_morph.csv`` (pair, method, metric, value, target, met), ``bench_morph.png`` (V(t)/V* of every
+run) and each run's folder (``python -m drskel.morph``'s outputs). Metrics (the issue's targets):
+
+* drift: max over 21 times of |V(t)/V* - 1|, V* the exact volume, grid count of f < 0 at 1024^2 (2D) / 128^3
+  (3D); ``drift_check``: the same at twice the resolution, at 5 times (the count's own error);
+* iou_t0, iou_t1: IoU of {f(., i) < 0} with the exact shape; chamfer_t0/t1: Chamfer distance of the zero
+  contour / surface to the exact one, as a fraction of the box side (2);
+* iou_mid (translation): IoU at t = 0.5 with the exactly translated shape;
+* lse_rms, eikonal_rms: residuals at space-time points in the band |f| < 0.05;
+* particles: mean |g1| of points of S0 advected by V (RK4) to t = 1, as a fraction of the box side;
+* seconds: training wall time (warm start + morph) on this machine.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import math
+import platform
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from drskel.morph.shapes import OrientedBox, Polygon, builtin, grid_points, surface_points  # noqa: E402
+
+#: The bench's schedule (2D): see docs/morph.md for how it was chosen.
+BENCH_2D = dict(width=64, batch=2048, batch_ends=512, batch_surface=256, pretrain_steps=200, steps=3000, lr=5e-4,
+                lr_final=1e-5)
+
+
+def glyph(char: str, font: Path):
+    from drskel.io.outlines import font_outline
+
+    outline = font_outline(font, char, 256, 16)
+    contours = tuple((np.asarray(c) - 128.0) / 128.0 * 0.8 for c in outline.contours)
+    return Polygon(contours, f"glyph_{char}")
+
+
+def pairs(font: Path | None):
+    out = {
+        "translation": (builtin("disk"), builtin("disk-right")),
+        "rotation": (builtin("square"), builtin("square45")),
+        "ellipse": (builtin("disk0"), builtin("ellipse")),
+    }
+    if font is not None and font.exists():
+        out["glyphs"] = (glyph("L", font), glyph("T", font))
+    return out
+
+
+def default_font() -> Path | None:
+    try:
+        import matplotlib
+
+        return Path(matplotlib.get_data_path()) / "fonts" / "ttf" / "DejaVuSans.ttf"
+    except ImportError:
+        return None
+
+
+# ---------------------------------------------------------------------- the evaluator
+def inside_grid(values, dim, resolution):
+    return values(grid_points(dim, resolution)) < 0
+
+
+def evaluate(run: Path, g0, g1, pair: str, method: str) -> dict:
+    """Every metric of one run from its morph.npz and the exact shapes (the volume-matched ones)."""
+    from drskel.eval.metrics import chamfer
+    from drskel.morph.model import load_morph
+    from drskel.morph.outputs import contours_2d, grid_values, particle_check
+    from drskel.morph.shapes import Scaled
+
+    summary = json.loads((run / "morph.json").read_text())
+    scaling = summary["volume_matching"]
+    if scaling["scaled"] == "source":
+        g0 = Scaled(g0, tuple(scaling["center"]), scaling["factor"])
+    elif scaling["scaled"] == "target":
+        g1 = Scaled(g1, tuple(scaling["center"]), scaling["factor"])
+    morph = load_morph(run / "morph.npz", target=g1)
+    dim = morph.dim
+    exact = g0.volume
+    res = 1024 if dim == 2 else 128
+    cell = (2.0 / res) ** dim
+    times = np.linspace(0.0, 1.0, 21)
+    points = grid_points(dim, res)
+    volumes = np.array([np.count_nonzero(morph.values(points, t)[0] < 0) * cell for t in times])
+    check_times = np.linspace(0.0, 1.0, 5)
+    fine = grid_points(dim, 2 * res)
+    fine_volumes = np.array([np.count_nonzero(morph.values(fine, t)[0] < 0) * cell / 2 ** dim for t in check_times])
+    metrics = {"drift": float(np.abs(volumes / exact - 1).max()),
+               "drift_check": float(np.abs(fine_volumes / exact - 1).max()),
+               "count_error": float(np.abs(volumes[::5] - fine_volumes).max() / exact)}
+    for i, g in ((0, g0), (1, g1)):
+        f_in = morph.values(points, float(i))[0] < 0
+        g_in = g.values(points)[0] < 0
+        metrics[f"iou_t{i}"] = float(np.count_nonzero(f_in & g_in) / max(np.count_nonzero(f_in | g_in), 1))
+        if dim == 2:
+            contour = np.concatenate(contours_2d(grid_values(morph, float(i), res)) or [np.zeros((1, 2))])
+        else:
+            from skimage.measure import marching_cubes
+
+            values = grid_values(morph, float(i), res)
+            contour = -1.0 + (marching_cubes(values, 0.0)[0] + 0.5) * 2.0 / res
+        exact_surface = surface_points(g, 4000, seed=5 + i)
+        pick = np.random.default_rng(i).permutation(len(contour))[:8000]
+        metrics[f"chamfer_t{i}"] = chamfer(contour[pick], exact_surface) / 2.0
+    if pair == "translation":
+        mid = builtin("disk0") if dim == 2 else None
+        f_in = morph.values(points, 0.5)[0] < 0
+        g_in = mid.values(points)[0] < 0
+        metrics["iou_mid"] = float(np.count_nonzero(f_in & g_in) / np.count_nonzero(f_in | g_in))
+    # residuals in the band |f| < 0.05 (space-time points uniform in the box)
+    rng = np.random.default_rng(11)
+    x = rng.uniform(-1, 1, (1 << 16, dim))
+    t = rng.uniform(0, 1, 1 << 16)
+    value, grad, dt = morph.values(x, t)
+    V = morph.velocity(x, t)
+    band = np.abs(value) < 0.05
+    lse = dt + np.sum(grad * V, axis=1)
+    metrics["lse_rms"] = float(np.sqrt(np.mean(lse[band] ** 2)))
+    metrics["eikonal_rms"] = float(np.sqrt(np.mean((np.linalg.norm(grad[band], axis=1) - 1) ** 2)))
+    metrics["particles"] = particle_check(None, morph, g0, g1, count=1000, seed=3)["mean_distance_of_box_side"]
+    metrics["seconds"] = summary["seconds"]["pretrain"] + summary["seconds"]["morph"]
+    metrics["_volumes"] = (volumes / exact).tolist()
+    return metrics
+
+
+TARGETS = {  # metric -> (comparison, 2D target, 3D target)
+    "drift": ("<=", 0.005, 0.01), "iou_t0": (">=", 0.99, 0.98), "iou_t1": (">=", 0.99, 0.98),
+    "chamfer_t0": ("<=", 0.005, 0.005), "chamfer_t1": ("<=", 0.005, 0.005), "iou_mid": (">=", 0.97, 0.97),
+    "lse_rms": ("<=", 1e-2, 1e-2), "eikonal_rms": ("<=", 0.05, 0.05), "particles": ("<=", 0.01, 0.01),
+    "seconds": ("<=", 600.0, 3600.0),
+}
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--out", type=Path, default=Path("out/bench_morph"))
+    parser.add_argument("--pairs", nargs="*", default=["translation", "rotation", "ellipse", "glyphs"])
+    parser.add_argument("--methods", nargs="*", default=["adaptive", "nise"])
+    parser.add_argument("--free-on-translation", action="store_true", default=True)
+    parser.add_argument("--threads", type=int, default=1)
+    parser.add_argument("--steps", type=int, default=None, help="override the bench's morph steps")
+    parser.add_argument("--evaluate-only", action="store_true", help="evaluate the runs already in --out")
+    args = parser.parse_args(argv)
+
+    from drskel.morph.api import morph
+    from drskel.morph.config import MorphConfig
+    from drskel.runtime import backend
+
+    backend.init("llvm", args.threads)
+    args.out.mkdir(parents=True, exist_ok=True)
+    shapes = pairs(default_font())
+    runs = [(p, m) for p in args.pairs if p in shapes for m in args.methods]
+    if args.free_on_translation and "translation" in args.pairs:
+        runs.append(("translation", "free"))
+    rows, curves = [], {}
+    for pair, method in runs:
+        g0, g1 = shapes[pair]
+        run = args.out / f"{pair}_{method}"
+        if not args.evaluate_only or not (run / "morph.npz").exists():
+            settings = dict(BENCH_2D)
+            if args.steps:
+                settings["steps"] = args.steps
+            tic = time.perf_counter()
+            morph(g0, g1, run, MorphConfig(method=method, **settings), frames=11, skeletons=True)
+            print(f"{pair} {method}: trained and written in {time.perf_counter() - tic:.0f} s", flush=True)
+        metrics = evaluate(run, g0, g1, pair, method)
+        curves[(pair, method)] = metrics.pop("_volumes")
+        for name, value in metrics.items():
+            comparison, target2, target3 = TARGETS.get(name, ("", math.nan, math.nan))
+            target = target2 if g0.dim == 2 else target3
+            met = "" if not comparison else ("met" if (value <= target if comparison == "<=" else value >= target)
+                                             else "missed")
+            rows.append([pair, method, name, f"{value:.6g}", f"{comparison} {target:g}" if comparison else "", met])
+            print(f"  {pair:12s} {method:9s} {name:12s} {value:10.5g}  {comparison} {target:g}  {met}", flush=True)
+        write(args.out, rows, curves)
+    # nise vs adaptive drift ratio on the ellipse
+    drift = {(r[0], r[1]): float(r[3]) for r in rows if r[2] == "drift"}
+    if ("ellipse", "nise") in drift and ("ellipse", "adaptive") in drift:
+        ratio = drift[("ellipse", "nise")] / max(drift[("ellipse", "adaptive")], 1e-12)
+        rows.append(["ellipse", "nise/adaptive", "drift_ratio", f"{ratio:.4g}", ">= 5",
+                     "met" if ratio >= 5 else "missed"])
+    write(args.out, rows, curves)
+    return 0
+
+
+def write(out: Path, rows, curves) -> None:
+    with open(out / "bench_morph.csv", "w", newline="") as f:
+        writer = csv.writer(f)
+        writer.writerow(["pair", "method", "metric", "value", "target", "met"])
+        writer.writerows(rows)
+    cpu = subprocess.run(["lscpu"], capture_output=True, text=True).stdout
+    model = next((line.split(":", 1)[1].strip() for line in cpu.splitlines() if line.startswith("Model name")), "?")
+    (out / "machine.txt").write_text(f"{model}; {platform.platform()}; load {open('/proc/loadavg').read().strip()}\n")
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6, 3.5))
+    for (pair, method), ratios in curves.items():
+        ax.plot(np.linspace(0, 1, len(ratios)), ratios, "-" if method == "adaptive" else "--", label=f"{pair} {method}")
+    ax.axhspan(0.995, 1.005, color="#dddddd", label="±0.5 %")
+    ax.set_xlabel("t")
+    ax.set_ylabel("V(t) / V*")
+    ax.legend(fontsize=6, ncol=2)
+    fig.tight_layout()
+    fig.savefig(out / "bench_morph.png", dpi=130)
+    plt.close(fig)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
