@@ -34,7 +34,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from drskel.morph.shapes import OrientedBox, Polygon, builtin, grid_points, surface_points  # noqa: E402
+from drskel.morph.shapes import Polygon, builtin, grid_points, surface_points  # noqa: E402
 
 #: The bench's schedule (2D): see docs/morph.md for how it was chosen.
 BENCH_2D = dict(width=64, batch=2048, batch_ends=512, batch_surface=256, pretrain_steps=200, steps=3000, lr=5e-4,
@@ -162,9 +162,12 @@ def main(argv=None) -> int:
     backend.init("llvm", args.threads)
     args.out.mkdir(parents=True, exist_ok=True)
     shapes = pairs(default_font())
-    runs = [(p, m) for p in args.pairs if p in shapes for m in args.methods]
+    runs = [(p, m) for m in args.methods for p in args.pairs if p in shapes]
     if args.free_on_translation and "translation" in args.pairs:
         runs.append(("translation", "free"))
+    # the comparisons first: adaptive everywhere, then nise on the ellipse and free on the translation
+    priority = {("ellipse", "nise"): 1, ("translation", "free"): 2}
+    runs.sort(key=lambda r: 0 if r[1] == "adaptive" else priority.get(r, 3))
     rows, curves = [], {}
     for pair, method in runs:
         g0, g1 = shapes[pair]

@@ -13,10 +13,25 @@ from drskel.errors import InputError
 from drskel.morph import losses, shapes
 from drskel.morph.config import MorphConfig
 from drskel.morph.fit import Batch, match_volumes, morph_loss
-from drskel.morph.model import FieldJet, MorphField, field_spec, load_morph, velocity, velocity_divergence, velocity_spec
+from drskel.morph.model import (
+    FieldJet,
+    MorphField,
+    field_spec,
+    load_morph,
+    velocity,
+    velocity_divergence,
+    velocity_spec,
+)
 from drskel.nn import jets
 from drskel.nn.spec import init_params
-from tests.fd import assert_close, check_parameter_gradient, flat64, jacobian_fd, tensor64, to_numpy
+from tests.fd import (
+    assert_close,
+    check_parameter_gradient,
+    flat64,
+    jacobian_fd,
+    tensor64,
+    to_numpy,
+)
 
 METHODS = ("adaptive", "divfree", "free")
 

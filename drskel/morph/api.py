@@ -204,7 +204,7 @@ def morph(source=DEMO[0], target=DEMO[1], out: str | Path | None = None, config:
         outputs.write_volume(tmp, times, volumes, reference,
                              "linear interpolation" if config.keep_scale else "V(0)")
         if dim == 3 and render:
-            outputs.film_strip(tmp, field, times)
+            outputs.film_strip(tmp, field, times, skeletons=frame_skeletons)
         elif dim == 2:
             outputs.gif_2d(tmp, field, times)
         outputs.write_losses(tmp / "losses.csv", fit.columns, fit.history)

@@ -27,7 +27,13 @@ from drskel.errors import InputError
 from drskel.morph import losses
 from drskel.morph.config import MorphConfig
 from drskel.morph.model import FieldJet, MorphField, field_spec, velocity, velocity_spec
-from drskel.morph.shapes import Scaled, centroid, grid_volume, surface_points, target_volume
+from drskel.morph.shapes import (
+    Scaled,
+    centroid,
+    grid_volume,
+    surface_points,
+    target_volume,
+)
 from drskel.nn.jets import columns, unflatten
 from drskel.nn.loop import Checkpoint, run_adam
 from drskel.nn.schedules import cosine_lr

@@ -225,10 +225,10 @@ def topology_changes(skeletons: list) -> list[dict]:
     return changes
 
 
-def film_strip(out: Path, morph, times, size: int = 192) -> None:
-    """3D: each frame sphere-traced by drskel's Mitsuba integrator (the slice f(., t) as a field): film.png and
-    morph.gif."""
-    from PIL import Image
+def film_strip(out: Path, morph, times, size: int = 192, skeletons: list | None = None) -> None:
+    """3D: each frame sphere-traced by drskel's Mitsuba integrator (the slice f(., t) as a field), labelled with
+    t and its skeleton's Betti numbers: film.png and morph.gif."""
+    from PIL import Image, ImageDraw
 
     from drskel.viz.render import render_sdf
 
@@ -236,7 +236,13 @@ def film_strip(out: Path, morph, times, size: int = 192) -> None:
     for t in times:
         image = render_sdf(morph.at(t), view_direction=(1.0, 0.8, 0.6), size=(size, size))
         srgb = np.where(image <= 0.0031308, 12.92 * image, 1.055 * np.power(np.clip(image, 0, None), 1 / 2.4) - 0.055)
-        frames.append(Image.fromarray((np.clip(srgb, 0, 1) * 255).astype(np.uint8)))
+        frame = Image.fromarray((np.clip(srgb, 0, 1) * 255).astype(np.uint8))
+        label = f"t = {t:.2f}"
+        skeleton = skeletons[len(frames)] if skeletons else None
+        if skeleton is not None:
+            label += f"  b = {tuple(skeleton['betti'])}"
+        ImageDraw.Draw(frame).text((4, 4), label, fill=(0, 0, 0))
+        frames.append(frame)
     strip = Image.new("RGB", (size * len(frames), size), "white")
     for k, frame in enumerate(frames):
         strip.paste(frame, (k * size, 0))
