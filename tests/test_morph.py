@@ -341,3 +341,25 @@ def test_interrupted_morph_resumes_to_the_same_weights(stop_at):
     resumed = morph("disk", "disk-right", None, config, frames=2, skeletons=False, resume=cut.checkpoint)
     assert np.array_equal(resumed.morph.f_params, whole.morph.f_params)
     assert np.array_equal(resumed.morph.v_params, whole.morph.v_params)
+
+
+def test_short_morph_of_a_translated_disk_keeps_its_area():
+    """500 steps (~15 s on one loaded core): a disk of radius 0.3 translated by 0.2 keeps its area within 3 % at
+    every frame (measured 0.988-0.996 of the exact area); the benchmark's full schedule reaches the issue's
+    targets on the 0.8 translation (docs/morph.md)."""
+    from drskel.fields.analytic import Sphere
+    from drskel.morph.api import morph
+    from drskel.morph.shapes import AnalyticTarget, grid_points
+
+    area = np.pi * 0.09
+    a = AnalyticTarget(Sphere((-0.1, 0.0), 0.3), "a", area)
+    b = AnalyticTarget(Sphere((0.1, 0.0), 0.3), "b", area)
+    config = MorphConfig(width=64, velocity_width=32, velocity_depth=2, batch=512, batch_ends=128, batch_surface=128,
+                         pretrain_steps=150, steps=500, lr=5e-4, lr_final=5e-5)
+    result = morph(a, b, None, config, frames=5, skeletons=False)
+    ratios = result.volumes / area
+    assert np.all(np.abs(ratios - 1) <= 0.03), ratios
+    points = grid_points(2, 256)
+    for t, centre in ((0.0, -0.1), (0.5, 0.0), (1.0, 0.1)):  # and it moves
+        inside = points[result.morph.values(points, t)[0] < 0]
+        assert abs(inside[:, 0].mean() - centre) < 0.03 and abs(inside[:, 1].mean()) < 0.03, (t, inside.mean(axis=0))

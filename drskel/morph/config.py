@@ -46,6 +46,8 @@ class MorphConfig:
     shell: float = option(0.1, "space-time points fill the box [-1 - shell, 1 + shell]^d")
     near_fraction: float = option(0.5, "fraction of the space-time points drawn near S0 or S1 (Gaussian offsets)")
     near_sigma: float = option(0.1, "standard deviation of those offsets")
+    ends_near_fraction: float = option(
+        0.0, "fraction of the Dirichlet/Neumann box points at t = 0 and 1 drawn near S_i (the same offsets)")
     # --- loss weights [VPM] (squared terms)
     w_lse: float = option(1e5, "weight of mean (d_t f + <grad f, V>)^2 over space-time [VPM]")
     w_dirichlet: float = option(1e4, "weight of mean (f - g_i)^2 at t = i, box and surface points [VPM]")
@@ -76,8 +78,9 @@ class MorphConfig:
                 raise InputError(f"{name}: expected a positive integer, got {value!r}")
         if self.pretrain_steps < 0:
             raise InputError(f"pretrain_steps: expected >= 0, got {self.pretrain_steps}")
-        if not 0.0 <= self.near_fraction <= 1.0:
-            raise InputError(f"near_fraction: expected a value in [0, 1], got {self.near_fraction}")
+        for name in ("near_fraction", "ends_near_fraction"):
+            if not 0.0 <= getattr(self, name) <= 1.0:
+                raise InputError(f"{name}: expected a value in [0, 1], got {getattr(self, name)}")
         for name in ("lr", "lr_final", "velocity_lr_factor", "omega0", "velocity_omega0", "near_sigma", "volume_tolerance"):
             if not getattr(self, name) > 0:
                 raise InputError(f"{name}: expected a positive number, got {getattr(self, name)!r}")

@@ -132,6 +132,9 @@ def make_pools(g0, g1, config: MorphConfig, size: int | None = None) -> Pools:
     ends, surface = [], []
     for i, g in enumerate((g0, g1)):
         points = rng.uniform(-1.0, 1.0, (size, dim))
+        near_ends = int(size * config.ends_near_fraction)
+        offsets = rng.normal(0.0, config.near_sigma, (near_ends, dim))
+        points[:near_ends] = np.clip(on[i][rng.integers(0, len(on[i]), near_ends)] + offsets, -1.0, 1.0)
         ends.append((points, *g.values(points)))
         surface.append((on[i], *g.values(on[i])))
     return Pools(box, g1.values(box)[0], near, g1.values(near)[0], ends, surface)
