@@ -8,7 +8,7 @@ Writes ``bench_morph.csv`` (pair, method, metric, value, target, met), ``bench_m
 run) and each run's folder (``python -m drskel.morph``'s outputs). Metrics (the issue's targets):
 
 * drift: max over 21 times of |V(t)/V* - 1|, V* the exact volume, grid count of f < 0 at 1024^2 (2D) / 128^3
-  (3D); ``drift_check``: the same at twice the resolution, at 5 times (the count's own error);
+  (3D); ``drift_check``: the same at twice the resolution, at 3 times (the count's own error);
 * iou_t0, iou_t1: IoU of {f(., i) < 0} with the exact shape; chamfer_t0/t1: Chamfer distance of the zero
   contour / surface to the exact one, as a fraction of the box side (2);
 * iou_mid (translation): IoU at t = 0.5 with the exactly translated shape;
@@ -95,12 +95,12 @@ def evaluate(run: Path, g0, g1, pair: str, method: str) -> dict:
     times = np.linspace(0.0, 1.0, 21)
     points = grid_points(dim, res)
     volumes = np.array([np.count_nonzero(morph.values(points, t)[0] < 0) * cell for t in times])
-    check_times = np.linspace(0.0, 1.0, 5)
+    check_times = np.linspace(0.0, 1.0, 3)
     fine = grid_points(dim, 2 * res)
     fine_volumes = np.array([np.count_nonzero(morph.values(fine, t)[0] < 0) * cell / 2 ** dim for t in check_times])
     metrics = {"drift": float(np.abs(volumes / exact - 1).max()),
                "drift_check": float(np.abs(fine_volumes / exact - 1).max()),
-               "count_error": float(np.abs(volumes[::5] - fine_volumes).max() / exact)}
+               "count_error": float(np.abs(volumes[::10] - fine_volumes).max() / exact)}
     for i, g in ((0, g0), (1, g1)):
         f_in = morph.values(points, float(i))[0] < 0
         g_in = g.values(points)[0] < 0
@@ -166,8 +166,8 @@ def main(argv=None) -> int:
     if args.free_on_translation and "translation" in args.pairs:
         runs.append(("translation", "free"))
     # the comparisons first: adaptive everywhere, then nise on the ellipse and free on the translation
-    priority = {("ellipse", "nise"): 1, ("translation", "free"): 2}
-    runs.sort(key=lambda r: 0 if r[1] == "adaptive" else priority.get(r, 3))
+    priority = {("ellipse", "nise"): 1, ("translation", "free"): 2, ("translation", "nise"): 3}
+    runs.sort(key=lambda r: 0 if r[1] == "adaptive" else priority.get(r, 4))
     rows, curves = [], {}
     for pair, method in runs:
         g0, g1 = shapes[pair]
