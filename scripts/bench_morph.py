@@ -153,6 +153,9 @@ def main(argv=None) -> int:
     parser.add_argument("--threads", type=int, default=1)
     parser.add_argument("--steps", type=int, default=None, help="override the bench's morph steps")
     parser.add_argument("--evaluate-only", action="store_true", help="evaluate the runs already in --out")
+    parser.add_argument("--step-ratio", type=Path, default=None, metavar="PYTHON",
+                        help="also time our training step against scripts/torch_morph_step.py run by this Python "
+                        "(a side environment with PyTorch), alternating, and write step_ratio.json")
     args = parser.parse_args(argv)
 
     from drskel.morph.api import morph
@@ -161,6 +164,8 @@ def main(argv=None) -> int:
 
     backend.init("llvm", args.threads)
     args.out.mkdir(parents=True, exist_ok=True)
+    if args.step_ratio is not None:
+        step_ratio(args.out, args.step_ratio, args.threads)
     shapes = pairs(default_font())
     runs = [(p, m) for m in args.methods for p in args.pairs if p in shapes]
     if args.free_on_translation and "translation" in args.pairs:
@@ -197,6 +202,31 @@ def main(argv=None) -> int:
                      "met" if ratio >= 5 else "missed"])
     write(args.out, rows, curves)
     return 0
+
+
+def our_step_seconds(steps: int = 40) -> float:
+    """Median wall seconds of our adaptive 2D step at the bench's sizes (after a warm-up: kernels compiled)."""
+    from drskel.morph.config import MorphConfig
+    from drskel.morph.fit import fit_morph
+
+    stamps = []
+    config = MorphConfig(**{**BENCH_2D, "pretrain_steps": 0, "steps": steps})
+    fit_morph(builtin("disk"), builtin("disk-right"), config, callback=lambda step, row: stamps.append(time.perf_counter()))
+    gaps = sorted(np.diff(stamps)[5:])
+    return float(gaps[len(gaps) // 2])
+
+
+def step_ratio(out: Path, python: Path, threads: int) -> None:
+    results = []
+    for _ in range(2):  # alternate, the machine's load changes
+        ours = our_step_seconds()
+        theirs = json.loads(subprocess.run([str(python), str(ROOT / "scripts" / "torch_morph_step.py"), "--threads",
+                                            str(threads)], capture_output=True, text=True, check=True).stdout)
+        results.append({"drskel": ours, "torch": theirs["torch_step_seconds"], "ratio": theirs["torch_step_seconds"] / ours})
+        print(f"step: drskel {ours * 1e3:.1f} ms, PyTorch eager {theirs['torch_step_seconds'] * 1e3:.1f} ms "
+              f"(torch / drskel {results[-1]['ratio']:.2f})", flush=True)
+    (out / "step_ratio.json").write_text(json.dumps({"rounds": results, "threads": threads,
+                                                      "load": open("/proc/loadavg").read().strip()}, indent=2))
 
 
 def write(out: Path, rows, curves) -> None:

@@ -105,6 +105,7 @@ def _strip_2d(path: Path, times, contours, skeletons) -> None:
                 ax.plot(mesh.vertices[[a, b], 0], mesh.vertices[[a, b], 1], color="#cb181d", lw=0.7)
             title += f"\nb = {tuple(skeletons[k]['betti'])}"
         ax.set_title(title, fontsize=7)
+        ax.plot([-1, 1, 1, -1, -1], [-1, -1, 1, 1, -1], color="#cccccc", lw=0.6)  # the box: the motion shows
         ax.set_xlim(-1, 1)
         ax.set_ylim(-1, 1)
         ax.set_aspect("equal")
