@@ -363,3 +363,14 @@ def test_short_morph_of_a_translated_disk_keeps_its_area():
     for t, centre in ((0.0, -0.1), (0.5, 0.0), (1.0, 0.1)):  # and it moves
         inside = points[result.morph.values(points, t)[0] < 0]
         assert abs(inside[:, 0].mean() - centre) < 0.03 and abs(inside[:, 1].mean()) < 0.03, (t, inside.mean(axis=0))
+
+
+def test_3d_morph_writes_meshes_and_a_film_strip(tmp_path):
+    from drskel.morph.api import morph
+
+    config = tiny_config(steps=3, pretrain_steps=3)
+    result = morph("cylinder", "torus", tmp_path / "run", config, frames=2, skeletons=False, render=True)
+    summary = json.loads((tmp_path / "run" / "morph.json").read_text())
+    assert summary["dim"] == 3 and (tmp_path / "run" / "frames" / "t_1.00.ply").exists()
+    assert (tmp_path / "run" / "film.png").exists() and (tmp_path / "run" / "morph.gif").exists()
+    assert result.morph.at(1.0).dim == 3
