@@ -229,11 +229,30 @@ def step_ratio(out: Path, python: Path, threads: int) -> None:
                                                       "load": open("/proc/loadavg").read().strip()}, indent=2))
 
 
+def markdown(rows) -> str:
+    """One row per run, one column per metric: value, and the target's verdict."""
+    metrics = list(dict.fromkeys(r[2] for r in rows))
+    runs = list(dict.fromkeys((r[0], r[1]) for r in rows))
+    cells = {(r[0], r[1], r[2]): (r[3], r[5]) for r in rows}
+    lines = ["| pair | method | " + " | ".join(metrics) + " |", "|---|---|" + "---|" * len(metrics)]
+    for pair, method in runs:
+        row = []
+        for metric in metrics:
+            value, met = cells.get((pair, method, metric), ("—", ""))
+            row.append(f"{value} {'✓' if met == 'met' else '✗' if met == 'missed' else ''}".strip())
+        lines.append(f"| {pair} | {method} | " + " | ".join(row) + " |")
+    targets = {r[2]: r[4] for r in rows if r[4]}
+    lines.append("")
+    lines.append("Targets (2D): " + ", ".join(f"{name} {target}" for name, target in targets.items()) + ".")
+    return "\n".join(lines) + "\n"
+
+
 def write(out: Path, rows, curves) -> None:
     with open(out / "bench_morph.csv", "w", newline="") as f:
         writer = csv.writer(f)
         writer.writerow(["pair", "method", "metric", "value", "target", "met"])
         writer.writerows(rows)
+    (out / "bench_morph.md").write_text(markdown(rows))
     cpu = subprocess.run(["lscpu"], capture_output=True, text=True).stdout
     model = next((line.split(":", 1)[1].strip() for line in cpu.splitlines() if line.startswith("Model name")), "?")
     (out / "machine.txt").write_text(f"{model}; {platform.platform()}; load {open('/proc/loadavg').read().strip()}\n")
