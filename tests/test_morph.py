@@ -374,3 +374,23 @@ def test_3d_morph_writes_meshes_and_a_film_strip(tmp_path):
     assert summary["dim"] == 3 and (tmp_path / "run" / "frames" / "t_1.00.ply").exists()
     assert (tmp_path / "run" / "film.png").exists() and (tmp_path / "run" / "morph.gif").exists()
     assert result.morph.at(1.0).dim == 3
+
+
+def test_shapes_resolve_from_names_fields_and_files(tmp_path):
+    from drskel.fields.analytic import Sphere
+    from drskel.fields.neural import FieldSpec, NeuralField
+    from drskel.fields.neural import init_params as field_init
+    from drskel.io.clouds import Normalization
+    from drskel.morph.api import resolve_shape
+
+    assert resolve_shape("ellipse").name == "ellipse"
+    assert isinstance(resolve_shape(Sphere((0.0, 0.0), 0.3)), shapes.AnalyticTarget)
+    spec = FieldSpec(dim=2, width=8, depth=2)
+    field = NeuralField(spec, field_init(spec, 0), Normalization(np.zeros(2), 2.0))
+    field.save(tmp_path / "field.npz")
+    target = resolve_shape(tmp_path / "field.npz")
+    assert isinstance(target, shapes.FieldTarget) and target.field.normalization is not None
+    u, grad = target.values(np.zeros((3, 2)))
+    assert u.shape == (3,) and grad.shape == (3, 2)
+    with pytest.raises(InputError, match="not a built-in shape"):
+        resolve_shape(tmp_path / "missing.ply")

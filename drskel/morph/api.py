@@ -162,6 +162,11 @@ def morph(source=DEMO[0], target=DEMO[1], out: str | Path | None = None, config:
     g0, g1 = resolve_shape(source, cache, config.seed), resolve_shape(target, cache, config.seed)
     if g0.dim != g1.dim:
         raise InputError(f"source and target: a {g0.dim}D and a {g1.dim}D shape cannot be morphed into each other")
+    normalization = {}
+    for role, shape in (("source", g0), ("target", g1)):
+        norm = getattr(getattr(shape, "field", None), "normalization", None)
+        if norm is not None:  # a fitted input: its frame, to map the morph back to input coordinates
+            normalization[role] = norm.to_dict()
     g0, g1, scaling = match_volumes(g0, g1, config.volume_tolerance, config.keep_scale)
     log.info("%s", scaling.describe())
     meta = {"source": str(source), "target": str(target), "config": dataclasses.asdict(config)}
@@ -177,7 +182,7 @@ def morph(source=DEMO[0], target=DEMO[1], out: str | Path | None = None, config:
         return MorphResult(None, fit, scaling, np.zeros(0), np.zeros(0), np.zeros(0), {}, [], [], out)
 
     tic = time.perf_counter()
-    field = dataclasses.replace(fit.morph, meta={**meta, "scaling": dataclasses.asdict(scaling),
+    field = dataclasses.replace(fit.morph, normalization=normalization or None, meta={**meta, "scaling": dataclasses.asdict(scaling),
                                                  "scaling_note": scaling.describe()})
     times = outputs.frame_times(frames)
     dim = field.dim
