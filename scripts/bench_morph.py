@@ -41,6 +41,11 @@ BENCH_2D = dict(width=64, batch=2048, batch_ends=512, batch_surface=256, pretrai
                 lr_final=1e-5)
 
 
+#: 3D: the same loss at a 3D batch, fewer steps (a 3D step costs several 2D ones).
+BENCH_3D = dict(width=64, batch=4096, batch_ends=1024, batch_surface=512, pretrain_steps=200, steps=2000, lr=5e-4,
+                lr_final=1e-5)
+
+
 def glyph(char: str, font: Path):
     from drskel.io.outlines import font_outline
 
@@ -57,6 +62,11 @@ def pairs(font: Path | None):
     }
     if font is not None and font.exists():
         out["glyphs"] = (glyph("L", font), glyph("T", font))
+    out.update({
+        "sphere_translation": (builtin("sphere"), builtin("sphere-right")),
+        "cube_rotation": (builtin("cube"), builtin("cube45")),
+        "cylinder_torus": (builtin("cylinder"), builtin("torus")),
+    })
     return out
 
 
@@ -115,8 +125,11 @@ def evaluate(run: Path, g0, g1, pair: str, method: str) -> dict:
         exact_surface = surface_points(g, 4000, seed=5 + i)
         pick = np.random.default_rng(i).permutation(len(contour))[:8000]
         metrics[f"chamfer_t{i}"] = chamfer(contour[pick], exact_surface) / 2.0
-    if pair == "translation":
-        mid = builtin("disk0") if dim == 2 else None
+    if pair in ("translation", "sphere_translation"):
+        from drskel.fields.analytic import Sphere
+        from drskel.morph.shapes import AnalyticTarget
+
+        mid = builtin("disk0") if dim == 2 else AnalyticTarget(Sphere((0.0, 0.0, 0.0), 0.35))
         f_in = morph.values(points, 0.5)[0] < 0
         g_in = mid.values(points)[0] < 0
         metrics["iou_mid"] = float(np.count_nonzero(f_in & g_in) / np.count_nonzero(f_in | g_in))
@@ -132,6 +145,8 @@ def evaluate(run: Path, g0, g1, pair: str, method: str) -> dict:
     metrics["eikonal_rms"] = float(np.sqrt(np.mean((np.linalg.norm(grad[band], axis=1) - 1) ** 2)))
     metrics["particles"] = particle_check(None, morph, g0, g1, count=1000, seed=3)["mean_distance_of_box_side"]
     metrics["seconds"] = summary["seconds"]["pretrain"] + summary["seconds"]["morph"]
+    if pair == "cylinder_torus":
+        metrics["topology_changes"] = len(summary["topology_changes"])
     metrics["_volumes"] = (volumes / exact).tolist()
     return metrics
 
@@ -140,7 +155,7 @@ TARGETS = {  # metric -> (comparison, 2D target, 3D target)
     "drift": ("<=", 0.005, 0.01), "iou_t0": (">=", 0.99, 0.98), "iou_t1": (">=", 0.99, 0.98),
     "chamfer_t0": ("<=", 0.005, 0.005), "chamfer_t1": ("<=", 0.005, 0.005), "iou_mid": (">=", 0.97, 0.97),
     "lse_rms": ("<=", 1e-2, 1e-2), "eikonal_rms": ("<=", 0.05, 0.05), "particles": ("<=", 0.01, 0.01),
-    "seconds": ("<=", 600.0, 3600.0),
+    "seconds": ("<=", 600.0, 3600.0), "topology_changes": ("==", 1, 1),
 }
 
 
@@ -149,8 +164,11 @@ def main(argv=None) -> int:
     parser.add_argument("--out", type=Path, default=Path("out/bench_morph"))
     parser.add_argument("--pairs", nargs="*", default=["translation", "rotation", "ellipse", "glyphs"])
     parser.add_argument("--methods", nargs="*", default=["adaptive", "nise"])
-    parser.add_argument("--free-on-translation", action="store_true", default=True)
+    parser.add_argument("--no-free", dest="free_on_translation", action="store_false",
+                        help="skip the free-velocity run on the translation")
     parser.add_argument("--threads", type=int, default=1)
+    parser.add_argument("--seeds", nargs="*", type=int, default=[0],
+                        help="seeds of the adaptive runs (the spread of their drift is reported)")
     parser.add_argument("--steps", type=int, default=None, help="override the bench's morph steps")
     parser.add_argument("--evaluate-only", action="store_true", help="evaluate the runs already in --out")
     parser.add_argument("--step-ratio", type=Path, default=None, metavar="PYTHON",
@@ -173,26 +191,30 @@ def main(argv=None) -> int:
     # the comparisons first: adaptive everywhere, then nise on the ellipse and free on the translation
     priority = {("ellipse", "nise"): 1, ("translation", "free"): 2, ("translation", "nise"): 3}
     runs.sort(key=lambda r: 0 if r[1] == "adaptive" else priority.get(r, 4))
+    runs = [(p, m, 0) for p, m in runs]
+    runs += [(p, "adaptive", seed) for seed in args.seeds if seed != 0 for p in args.pairs
+             if p in shapes and "adaptive" in args.methods]
     rows, curves = [], {}
-    for pair, method in runs:
+    for pair, method, seed in runs:
         g0, g1 = shapes[pair]
-        run = args.out / f"{pair}_{method}"
+        run = args.out / (f"{pair}_{method}" + (f"_seed{seed}" if seed else ""))
+        label = method + (f" seed{seed}" if seed else "")
         if not args.evaluate_only or not (run / "morph.npz").exists():
-            settings = dict(BENCH_2D)
+            settings = dict(BENCH_2D if g0.dim == 2 else BENCH_3D)
             if args.steps:
                 settings["steps"] = args.steps
             tic = time.perf_counter()
-            morph(g0, g1, run, MorphConfig(method=method, **settings), frames=11, skeletons=True)
-            print(f"{pair} {method}: trained and written in {time.perf_counter() - tic:.0f} s", flush=True)
+            morph(g0, g1, run, MorphConfig(method=method, seed=seed, **settings), frames=11, skeletons=True)
+            print(f"{pair} {label}: trained and written in {time.perf_counter() - tic:.0f} s", flush=True)
         metrics = evaluate(run, g0, g1, pair, method)
-        curves[(pair, method)] = metrics.pop("_volumes")
+        curves[(pair, label)] = metrics.pop("_volumes")
         for name, value in metrics.items():
             comparison, target2, target3 = TARGETS.get(name, ("", math.nan, math.nan))
             target = target2 if g0.dim == 2 else target3
-            met = "" if not comparison else ("met" if (value <= target if comparison == "<=" else value >= target)
-                                             else "missed")
-            rows.append([pair, method, name, f"{value:.6g}", f"{comparison} {target:g}" if comparison else "", met])
-            print(f"  {pair:12s} {method:9s} {name:12s} {value:10.5g}  {comparison} {target:g}  {met}", flush=True)
+            ok = {"<=": value <= target, ">=": value >= target, "==": value == target}.get(comparison)
+            met = "" if ok is None else ("met" if ok else "missed")
+            rows.append([pair, label, name, f"{value:.6g}", f"{comparison} {target:g}" if comparison else "", met])
+            print(f"  {pair:12s} {label:9s} {name:12s} {value:10.5g}  {comparison} {target:g}  {met}", flush=True)
         write(args.out, rows, curves)
     # nise vs adaptive drift ratio on the ellipse
     drift = {(r[0], r[1]): float(r[3]) for r in rows if r[2] == "drift"}
@@ -200,6 +222,12 @@ def main(argv=None) -> int:
         ratio = drift[("ellipse", "nise")] / max(drift[("ellipse", "adaptive")], 1e-12)
         rows.append(["ellipse", "nise/adaptive", "drift_ratio", f"{ratio:.4g}", ">= 5",
                      "met" if ratio >= 5 else "missed"])
+    for pair in args.pairs:
+        seeds = [float(r[3]) for r in rows if r[0] == pair and r[1].startswith("adaptive") and r[2] == "drift"]
+        if len(seeds) > 1:
+            spread = 100 * (max(seeds) - min(seeds))
+            rows.append([pair, f"adaptive x{len(seeds)} seeds", "drift_spread_points", f"{spread:.4g}", "<= 0.2",
+                         "met" if spread <= 0.2 else "missed"])
     write(args.out, rows, curves)
     return 0
 
