@@ -2,7 +2,7 @@
 
 SOURCE and TARGET are built-in shape names (``disk``, ``ellipse``, ``square45``, ``sphere``, ``torus``, ...), a
 ``field.npz``, or any input of ``python -m drskel.fit`` (point cloud, mesh, image: fitted first, cached in
-``DIR/sources``). Without them it runs the built-in 2D demo (a disk translated by 0.8, a short schedule).
+``DIR/sources``). Without them it runs the built-in 2D demo (a disk translated by 0.2, a short schedule).
 Exit codes: 0 done, 2 bad input or arguments, 130 interrupted (``DIR/checkpoint.npz``, continue with
 ``--resume``).
 """
@@ -20,8 +20,8 @@ from drskel.morph.config import MorphConfig
 log = logging.getLogger("drskel.morph")
 
 #: The demo's schedule: a fraction of the default's, so that it runs in well under a minute.
-DEMO_SETTINGS = dict(width=64, velocity_width=32, batch=1024, batch_ends=256, batch_surface=128,
-                     pretrain_steps=150, steps=500, lr=5e-4)
+DEMO_SETTINGS = dict(width=64, velocity_width=32, velocity_depth=2, batch=512, batch_ends=128, batch_surface=128,
+                     pretrain_steps=150, steps=500, lr=5e-4, lr_final=5e-5)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -32,7 +32,7 @@ def build_parser() -> argparse.ArgumentParser:
         "volume.csv/png, trajectories.png, the skeleton of each frame and morph.json.",
     )
     parser.add_argument("source", nargs="?", help="source shape: a built-in name, field.npz, point cloud, mesh or "
-                        "image (omitted with TARGET: the built-in 2D demo, a translated disk)")
+                        "image (omitted with TARGET: the built-in 2D demo, a disk translated by 0.2)")
     parser.add_argument("target", nargs="?", help="target shape (same kinds)")
     parser.add_argument("--out", type=Path, default=None, help="output folder (default: out/morph_<source>_<target>)")
     parser.add_argument("--frames", type=int, default=11, help="number of frames from t = 0 to 1 (default: 11)")

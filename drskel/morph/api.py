@@ -25,8 +25,9 @@ from drskel.nn.loop import Checkpoint
 
 log = logging.getLogger(__name__)
 
-#: The built-in demo: a disk translated by 0.8 (2D, well under a minute at its step count).
-DEMO = ("disk", "disk-right")
+#: The built-in demo: a disk of radius 0.3 translated by 0.2 (2D; with the command line's demo schedule, about
+#: 20 s of training).
+DEMO = ("disk-west", "disk-east")
 
 
 def resolve_shape(source, cache: Path | None = None, seed: int = 0):

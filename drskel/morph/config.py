@@ -29,7 +29,7 @@ class MorphConfig:
         choices=METHODS,
     )
     # --- networks [SIREN]
-    width: int = option(128, "neurons per hidden layer of the space-time field f(x, t)")
+    width: int = option(64, "neurons per hidden layer of the space-time field f(x, t)")
     depth: int = option(3, "hidden layers of f")
     omega0: float = option(30.0, "SIREN frequency of f [SIREN]")
     velocity_width: int = option(64, "neurons per hidden layer of the velocity network")
@@ -40,9 +40,9 @@ class MorphConfig:
         "level-set equation does not flatten f before V has learnt the motion)")
     beta: float = option(0.1, "c of the adaptive divergence's weight beta(f) = 1 - exp(-c f^2) [VPM: 0.1]")
     # --- samples (fixed sizes: Dr.Jit bakes a batch size into its kernels)
-    batch: int = option(4096, "space-time points per step (level-set equation and eikonal)")
-    batch_ends: int = option(1024, "box points at t = 0 and at t = 1 each, per step (Dirichlet and Neumann)")
-    batch_surface: int = option(512, "points on S0 at t = 0 and on S1 at t = 1 each, per step")
+    batch: int = option(2048, "space-time points per step (level-set equation and eikonal)")
+    batch_ends: int = option(512, "box points at t = 0 and at t = 1 each, per step (Dirichlet and Neumann)")
+    batch_surface: int = option(256, "points on S0 at t = 0 and on S1 at t = 1 each, per step")
     shell: float = option(0.1, "space-time points fill the box [-1 - shell, 1 + shell]^d")
     near_fraction: float = option(0.5, "fraction of the space-time points drawn near S0 or S1 (Gaussian offsets)")
     near_sigma: float = option(0.1, "standard deviation of those offsets")
@@ -55,9 +55,9 @@ class MorphConfig:
     w_neumann: float = option(10.0, "weight of mean 1 - cos(grad f, grad g_i) at t = i [VPM]")
     w_eikonal: float = option(1.0, "weight of mean (|grad f| - 1)^2 over space-time [VPM]")
     # --- schedule
-    pretrain_steps: int = option(300, "steps fitting f(., t) = g0 for every t before the morph (the warm start)")
-    steps: int = option(1500, "Adam steps of the morph")
-    lr: float = option(1e-4, "Adam learning rate at the start (both networks) [VPM: 5e-5]")
+    pretrain_steps: int = option(200, "steps fitting f(., t) = g0 for every t before the morph (the warm start)")
+    steps: int = option(3000, "Adam steps of the morph (the benchmark's schedule: docs/morph.md)")
+    lr: float = option(5e-4, "Adam learning rate of f at the start [VPM: 5e-5 for both networks]")
     lr_final: float = option(1e-5, "learning rate at the last step (cosine decay)")
     velocity_lr_factor: float = option(
         10.0, "the velocity network's learning rate is this times f's: it starts near 0 and must reach the speed "

@@ -331,6 +331,9 @@ BUILTIN: dict[str, Callable[[], object]] = {
     "disk": lambda: _disk((-0.4, 0.0), 0.3, "disk"),
     "disk-right": lambda: _disk((0.4, 0.0), 0.3, "disk-right"),
     "disk0": lambda: _disk((0.0, 0.0), 0.3, "disk0"),
+    # the demo: a disk translated by 0.2 (a short schedule carries it)
+    "disk-west": lambda: _disk((-0.1, 0.0), 0.3, "disk-west"),
+    "disk-east": lambda: _disk((0.1, 0.0), 0.3, "disk-east"),
     "ellipse": lambda: Ellipse((0.0, 0.0), (0.5, 0.18), "ellipse"),
     "square": lambda: OrientedBox((0.0, 0.0), (0.35, 0.35), 0.0, "square"),
     "square45": lambda: OrientedBox((0.0, 0.0), (0.35, 0.35), math.pi / 4, "square45"),
