@@ -203,7 +203,7 @@ def morph(source=DEMO[0], target=DEMO[1], out: str | Path | None = None, config:
         if skeletons and tmp is not None else []
     changes = outputs.topology_changes(frame_skeletons)
     if tmp is not None:
-        from drskel.io.files import write_json
+        from drskel.io.atomic import write_json
 
         field.save(tmp / "morph.npz")
         info = outputs.write_frames(tmp, field, times, 256 if dim == 2 else 96, frame_skeletons)

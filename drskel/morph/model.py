@@ -230,7 +230,7 @@ class MorphField:
 
     def save(self, path: str | Path) -> None:
         """Write ``morph.npz``: both networks, their specs, the method, beta, the normalisation and meta."""
-        from drskel.io.files import atomic_write
+        from drskel.io.atomic import atomic_write
 
         meta = {"format": MORPH_FORMAT, "method": self.method, "beta": self.beta,
                 "f_spec": dataclasses.asdict(self.f_spec),
