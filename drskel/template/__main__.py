@@ -1,0 +1,5 @@
+import sys
+
+from drskel.cli.template import main
+
+sys.exit(main())

@@ -1,0 +1,77 @@
+"""The template model's configuration: one frozen dataclass whose field help is the CLI help.
+
+Sources of the constants:
+  [DSB]    Dummer, Strisciuglio & Brune, "Structure preserving implicit shape encoding via flow
+           regularization", GeoMedIA 2022: occupancy with a sigmoid, BCE, the Killing energy of the flow.
+  [NDF]    Sun et al., "Topology-preserving shape reconstruction and registration via neural diffeomorphic
+           flow", CVPR 2022: RK4 neural ODE, auto-decoded codes with an L2 prior.
+  [DeepSDF] Park et al., "DeepSDF", CVPR 2019: the auto-decoder, the clamped L1 SDF loss (clamp 0.1) and
+           the code prior.
+Values not from a paper were chosen on the two-squares benchmark (scripts/bench_template.py).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+from drskel.config import option
+from drskel.errors import InputError
+
+
+@dataclasses.dataclass(frozen=True)
+class TemplateConfig:
+    """How a template and its per-shape flows are learned from a set of shapes."""
+
+    # --- networks
+    code_dim: int = option(4, "dimension of each shape's latent code (auto-decoder) [NDF, DeepSDF]")
+    width: int = option(64, "neurons per hidden layer of both networks")
+    depth: int = option(3, "hidden layers of both networks")
+    template_beta: float = option(100.0, "SoftPlus sharpness of the template network f")
+    velocity_beta: float = option(10.0, "SoftPlus sharpness of the velocity network v (smooth flows)")
+    velocity_init: float = option(0.1, "scale of the velocity network's initial output layer (a near-still start)")
+    sharpness: float = option(
+        100.0, "occupancy: the template's occupancy is sigmoid(-sharpness f) [DSB's sigmoid] with f an SDF-scaled "
+        "network (a fixed factor: Adam's steps would take long to grow a steep logit)")
+    code_init: float = option(1.0, "standard deviation of the initial codes (distinct codes give distinct flows)")
+    ode_steps: int = option(8, "fixed RK4 steps from t = 0 (shape) to t = 1 (template) [NDF]")
+    sdf: bool = option(False, "learn a signed distance template (clamped L1 [DeepSDF]) instead of occupancy (BCE [DSB])")
+    sdf_clamp: float = option(0.1, "clamp of the SDF loss [DeepSDF: 0.1]")
+    # --- optimisation
+    steps: int = option(600, "Adam steps")
+    lr: float = option(2e-3, "learning rate of the networks at the start (cosine decay to lr_final)")
+    lr_final: float = option(1e-4, "learning rate of the networks at the last step")
+    lr_codes: float = option(5e-3, "learning rate of the latent codes (same decay)")
+    points: int = option(2048, "training points per shape and step (fixed: Dr.Jit bakes batch sizes into kernels)")
+    pool: int = option(16384, "labelled points drawn once per shape, from which each step's points are taken")
+    near_fraction: float = option(0.5, "fraction of the pool drawn near the boundary (the rest uniform in the box)")
+    near_sigma: float = option(0.02, "standard deviation of the near-boundary points' offset (unit-box lengths)")
+    # --- loss weights
+    w_recon: float = option(1.0, "weight of the reconstruction loss (BCE on occupancy [DSB], or the SDF loss)")
+    w_killing: float = option(1.0, "weight of the Killing energy of the flow [DSB] (0: the unregularised baseline)")
+    w_code: float = option(1e-4, "weight of the codes' L2 prior mean |z|^2 [DeepSDF]")
+    # --- encoding an unseen shape (code only, networks frozen)
+    encode_steps: int = option(300, "Adam steps of the code-only optimisation of encode()")
+    encode_lr: float = option(1e-2, "learning rate of encode()")
+    # --- data
+    extent: float = option(0.7, "file inputs: the shapes' joint bounding box is scaled so its largest half-side is this")
+    samples: int = option(20_000, "points sampled on a mesh or an outline (the signed distance of file inputs)")
+    seed: int = option(0, "random seed: the same seed and backend give the same weights")
+
+    def __post_init__(self):
+        for name in ("code_dim", "width", "depth", "ode_steps", "steps", "points", "pool", "encode_steps", "samples"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+                raise InputError(f"{name}: expected a positive integer, got {value!r}")
+        if self.pool < self.points:
+            raise InputError(f"pool: expected at least points ({self.points}) labelled points, got {self.pool}")
+        for name in ("template_beta", "velocity_beta", "sharpness", "sdf_clamp", "lr", "lr_final", "lr_codes",
+                     "encode_lr", "near_sigma"):
+            if not getattr(self, name) > 0:
+                raise InputError(f"{name}: expected a positive number, got {getattr(self, name)!r}")
+        for name in ("w_recon", "w_killing", "w_code", "velocity_init", "code_init"):
+            if not getattr(self, name) >= 0:
+                raise InputError(f"{name}: expected a number >= 0, got {getattr(self, name)!r}")
+        if not 0 <= self.near_fraction <= 1:
+            raise InputError(f"near_fraction: expected a fraction in [0, 1], got {self.near_fraction!r}")
+        if not 0 < self.extent < 1:
+            raise InputError(f"extent: expected a value in (0, 1), got {self.extent!r}")

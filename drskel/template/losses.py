@@ -1,0 +1,41 @@
+"""Loss terms of the template model, each a pure function of tensors (a 0-d Dr.Jit tensor out).
+
+Weights and their sources are in :class:`~drskel.template.config.TemplateConfig`; :func:`weights_of` maps the
+config to the weight of each term (0 switches a term off).
+"""
+
+from __future__ import annotations
+
+import drjit as dr
+
+from drskel.template.config import TemplateConfig
+
+TERMS = ("recon", "killing", "code")
+
+
+def occupancy_bce(logits, labels):
+    """mean BCE(sigmoid(f), y) for labels y in {0, 1} [DSB], in the overflow-free form
+    max(f, 0) - f y + log(1 + exp(-|f|))."""
+    return dr.mean(dr.maximum(logits, 0.0) - logits * labels + dr.log(1.0 + dr.exp(-dr.abs(logits))))
+
+
+def clamped_l1(values, distances, clamp: float):
+    """mean |clamp(f) - clamp(d)| against signed distances d [DeepSDF]."""
+    def clamped(u):
+        return dr.minimum(dr.maximum(u, -clamp), clamp)
+
+    return dr.mean(dr.abs(clamped(values) - clamped(distances)))
+
+
+def killing(energies: list):
+    """The Killing energy ½ ‖J + Jᵀ‖_F averaged over the trajectory points of every RK4 step [DSB]."""
+    return sum(dr.mean(e) for e in energies) / len(energies)
+
+
+def code_prior(rows: list):
+    """mean over shapes of |z_i|^2 [DeepSDF] (rows: the (1, code_dim) code tensors)."""
+    return sum(dr.sum(row * row) for row in rows) / len(rows)
+
+
+def weights_of(config: TemplateConfig) -> dict[str, float]:
+    return {"recon": config.w_recon, "killing": config.w_killing, "code": config.w_code}

@@ -1,0 +1,193 @@
+"""The model: a template implicit f_θ warped by a neural ODE of a velocity network v_θ(x, t, z).
+
+* Template: ``f_θ : R^d -> R`` (:class:`~drskel.nn.spec.MLPSpec`, one output), negative inside: the
+  occupancy is ``sigmoid(-k f)`` (a sigmoid as in [DSB], ``k`` the config's ``sharpness``; the shape is the
+  level 0.5, i.e. ``f < 0``) or, with ``sdf``, ``f`` is a signed distance.
+* Warp: ``dx/dt = v_θ(x, t, z)`` (``MLPSpec(in_dim=d, out_dim=d, extra_dim=1 + code_dim)``: the extra inputs
+  are t and the shape's latent code) integrated by fixed-step RK4 from t = 0 (a shape's space) to t = 1 (the
+  template's): ``D(x, z, t)``. The implicit of shape i at time t is ``I(x, z_i, t) = f_θ(D(x, z_i, t))``
+  [NDF]; ``t = 0`` is the template, ``t = 1`` the shape.
+* Killing energy [DSB]: ``K = ½ ‖J + Jᵀ‖_F`` with ``J = J_x v`` (the core's tangent passes), per trajectory
+  point; zero exactly for a Killing (rigid-motion) velocity field ``v = ω × x + b``.
+
+The integration is unrolled: every RK4 stage is a :class:`~drskel.nn.jets.Jet` on the previous stage's
+points, so one ``dr.backward`` of a loss built from the endpoint (and the stages' Jacobians) differentiates
+through the whole trajectory, with respect to both networks and the codes.
+
+  [DSB] Dummer, Strisciuglio & Brune, "Structure preserving implicit shape encoding via flow regularization",
+        GeoMedIA 2022.
+  [NDF] Sun et al., "Topology-preserving shape reconstruction and registration via neural diffeomorphic
+        flow", CVPR 2022.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import NamedTuple
+
+import drjit as dr
+import numpy as np
+
+from drskel.errors import InputError
+from drskel.nn import jets
+from drskel.nn.jets import Jet, Layers
+from drskel.nn.spec import MLPSpec
+from drskel.runtime import backend
+
+# Norms below this are treated as 0 so that the Killing energy's sqrt stays differentiable.
+_TINY = 1e-20
+
+
+@dataclasses.dataclass(frozen=True)
+class TemplateModel:
+    """The architecture of a template model.
+
+    Attributes
+    ----------
+    template : MLPSpec
+        f_θ: d -> 1.
+    velocity : MLPSpec
+        v_θ: d (+ t + code) -> d.
+    code_dim : int
+        Dimension of the latent codes.
+    ode_steps : int
+        RK4 steps from t = 0 to t = 1.
+    sdf : bool
+        f_θ is trained as a signed distance, else through the occupancy sigmoid(-k f); the shape is f < 0.
+    """
+
+    template: MLPSpec
+    velocity: MLPSpec
+    code_dim: int
+    ode_steps: int
+    sdf: bool = False
+
+    def __post_init__(self):
+        d = self.template.in_dim
+        if d not in (2, 3):
+            raise InputError(f"dim: expected 2 or 3, got {d}")
+        if self.template.out_dim != 1 or self.template.extra_dim != 0:
+            raise InputError(f"template network: expected {d} -> 1 without extra inputs, got {self.template}")
+        if (self.velocity.in_dim, self.velocity.out_dim, self.velocity.extra_dim) != (d, d, 1 + self.code_dim):
+            raise InputError(f"velocity network: expected {d} (+ t + {self.code_dim} code) -> {d}, got {self.velocity}")
+        if isinstance(self.ode_steps, bool) or not isinstance(self.ode_steps, (int, np.integer)) or self.ode_steps < 1:
+            raise InputError(f"ode_steps: expected a positive integer, got {self.ode_steps!r}")
+
+    @property
+    def dim(self) -> int:
+        return self.template.in_dim
+
+    def inside(self, values: np.ndarray) -> np.ndarray:
+        """The shape's indicator from template values: f < 0 (occupancy sigmoid(-k f) > 0.5)."""
+        return np.asarray(values) < 0
+
+    def to_dict(self) -> dict:
+        return dataclasses.asdict(self)
+
+    @staticmethod
+    def from_dict(data: dict) -> "TemplateModel":
+        return TemplateModel(MLPSpec(**data["template"]), MLPSpec(**data["velocity"]), int(data["code_dim"]),
+                             int(data["ode_steps"]), bool(data["sdf"]))
+
+
+class StepLayers(NamedTuple):
+    """One step's parameters, each sliced once: the two networks' layers and the code rows (1, code_dim)."""
+
+    template: Layers
+    velocity: Layers
+    codes: list
+
+
+def code_rows(flat, count: int, code_dim: int) -> list:
+    """The ``count`` latent codes of a flat buffer as (1, code_dim) tensors, one gather each (once per step)."""
+    T = backend.current().tensor_type(double=isinstance(flat, backend.current().ad.Float64))
+    UInt = dr.uint32_array_t(type(flat))
+    return [T(dr.gather(type(flat), flat, dr.arange(UInt, i * code_dim, (i + 1) * code_dim)), (1, code_dim))
+            for i in range(count)]
+
+
+def unflatten(model: TemplateModel, template, velocity, codes, shape_count: int) -> StepLayers:
+    """Slice the three flat buffers (template, velocity, codes) into this step's tensors."""
+    return StepLayers(jets.unflatten(model.template, template), jets.unflatten(model.velocity, velocity),
+                      code_rows(codes, shape_count, model.code_dim))
+
+
+def broadcast_codes(rows: list, counts: list[int]):
+    """(sum counts, code_dim): row i repeated counts[i] times (the points of shape i, shape-major), with the
+    core's deterministic broadcast."""
+    blocks = [jets.broadcast_rows(row, count) for row, count in zip(rows, counts)]
+    return blocks[0] if len(blocks) == 1 else dr.concat(blocks, axis=0)
+
+
+def stack(components: list):
+    """d (N,) tensors -> one (N, d) tensor."""
+    T = type(components[0])
+    count = components[0].shape[0]
+    return dr.concat([T(c.array, (count, 1)) for c in components], axis=1)
+
+
+def killing_energy(J: list[list]):
+    """½ ‖J + Jᵀ‖_F per point, (N,), from :meth:`Jet.jacobian` (J[i][k] = ∂v_k/∂x_i)."""
+    d = len(J)
+    squares = 0.0
+    for i in range(d):
+        squares = squares + 4.0 * J[i][i] * J[i][i]
+        for k in range(i + 1, d):
+            s = J[i][k] + J[k][i]
+            squares = squares + 2.0 * s * s
+    return 0.5 * dr.sqrt(dr.maximum(squares, _TINY))
+
+
+class Trajectory(NamedTuple):
+    """What :func:`integrate` returns: the endpoint (N, d), the Killing energy (N,) of every step's start
+    point (when asked), and log det ∂D/∂x (N,) (when asked; Liouville: d log det / dt = div v)."""
+
+    end: object
+    killing: list
+    log_det: object
+
+
+def velocity_jet(model: TemplateModel, layers: Layers, x, t: float, codes):
+    """The velocity network's jet at points ``x`` (N, d), time ``t`` and per-point codes (N, code_dim)."""
+    T = type(x)
+    count = x.shape[0]
+    time = dr.full(T, t, (count, 1))
+    return Jet(model.velocity, layers, x, dr.concat([time, codes], axis=1))
+
+
+def integrate(model: TemplateModel, layers: Layers, x, codes, t0: float = 0.0, t1: float = 1.0,
+              steps: int | None = None, killing: bool = False, log_det: bool = False) -> Trajectory:
+    """RK4 from ``t0`` to ``t1`` (``t1 < t0`` integrates backwards: the inverse flow), unrolled.
+
+    ``steps`` defaults to the model's ``ode_steps`` scaled by ``|t1 - t0|`` (at least one). Every stage is
+    differentiable in ``layers``, ``codes`` and ``x``.
+    """
+    if steps is None:
+        steps = max(1, int(round(model.ode_steps * abs(t1 - t0))))
+    h = (t1 - t0) / steps
+    energies, div_sum = [], None
+    for k in range(steps):
+        t = t0 + k * h
+        slopes, divs = [], []
+        point = x
+        for stage, (dt, weight) in enumerate(((0.0, 1.0), (0.5, 2.0), (0.5, 2.0), (1.0, 1.0))):
+            if stage > 0:
+                point = x + (dt * h) * slopes[-1]
+            jet = velocity_jet(model, layers, point, t + dt * h, codes)
+            slopes.append(stack(jet.value))
+            if (killing and stage == 0) or log_det:
+                J = jet.jacobian()
+                if killing and stage == 0:
+                    energies.append(killing_energy(J))
+                if log_det:
+                    divs.append(jets.divergence(J))
+        x = x + (h / 6.0) * (slopes[0] + 2.0 * slopes[1] + 2.0 * slopes[2] + slopes[3])
+        if log_det:
+            step_div = (h / 6.0) * (divs[0] + 2.0 * divs[1] + 2.0 * divs[2] + divs[3])
+            div_sum = step_div if div_sum is None else div_sum + step_div
+    return Trajectory(x, energies, div_sum)
+
+
+def template_values(model: TemplateModel, layers: Layers, x):
+    """f_θ at points (N, d) of the template's space, (N,)."""
+    return Jet(model.template, layers, x).value

@@ -1,0 +1,165 @@
+"""The files of a template run: each run's ``template.npz`` and template field, the Figure 1 strip of [DSB]
+(each shape decoded over t, a block of rows per run: with / without the Killing term), the warps as deformed
+grids at t = 1, and ``metrics.json``. Everything is written into a temporary folder beside the output folder
+and renamed into place at the end, so the output folder only ever holds a complete run.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import logging
+import os
+import shutil
+import tempfile
+from pathlib import Path
+from typing import Mapping, Sequence
+
+import numpy as np
+
+from drskel.io.files import write_json
+from drskel.template import metrics
+from drskel.template.result import TemplateResult, grid_points
+from drskel.template.shapes import Shape
+
+log = logging.getLogger(__name__)
+
+TIMES = (0.0, 0.25, 0.5, 0.75, 1.0)
+INK, PAPER, TARGET = (40, 40, 40), (255, 255, 255), (220, 40, 40)
+
+
+@contextlib.contextmanager
+def atomic_folder(out: Path):
+    """Yield a temporary folder beside ``out``; on success it replaces ``out`` (an older ``out`` is removed
+    only once the new one is complete), on failure it is deleted."""
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    work = Path(tempfile.mkdtemp(dir=out.parent, prefix=f".{out.name}.", suffix=".tmp"))
+    try:
+        yield work
+        os.chmod(work, 0o777 & ~_umask())
+        if out.exists():
+            old = out.with_name(f".{out.name}.old")
+            shutil.rmtree(old, ignore_errors=True)
+            os.replace(out, old)
+            os.replace(work, out)
+            shutil.rmtree(old, ignore_errors=True)
+        else:
+            os.replace(work, out)
+    except BaseException:
+        shutil.rmtree(work, ignore_errors=True)
+        raise
+
+
+def _umask() -> int:
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
+
+
+def mask_image(inside: np.ndarray, target: np.ndarray | None = None) -> np.ndarray:
+    """(R, R) boolean grid ([iy, ix], y up) -> (R, R, 3) uint8 image, ink inside; the target's boundary in red."""
+    image = np.where(inside[::-1, :, None], np.array(INK, np.uint8), np.array(PAPER, np.uint8))
+    if target is not None:
+        t = target[::-1]
+        edge = np.zeros_like(t)
+        edge[1:, :] |= t[1:, :] != t[:-1, :]
+        edge[:, 1:] |= t[:, 1:] != t[:, :-1]
+        image[edge] = TARGET
+    return image
+
+
+def decoding_tiles(runs: Mapping[str, TemplateResult], shapes: Sequence[Shape], times=TIMES,
+                   resolution: int = 128) -> list[tuple[np.ndarray, str]]:
+    """Figure 1: for each run and shape, I(·, z_i, t) < 0 at each t (t = 0: the template, t = 1: the shape,
+    its true boundary in red)."""
+    points = grid_points(2, resolution)
+    tiles = []
+    for run, result in runs.items():
+        for index, shape in enumerate(shapes):
+            target = shape.inside(points).reshape(resolution, resolution)
+            for t in times:
+                inside = result.model.inside(result.decode(index, t, points)).reshape(resolution, resolution)
+                tiles.append((mask_image(inside, target if t == 1.0 else None), f"{run}\n{shape.name[:22]} t={t:g}"))
+    return tiles
+
+
+def deformed_grid_image(result: TemplateResult, index: int, shape: Shape, size: int = 256, lines: int = 17,
+                        samples: int = 64) -> np.ndarray:
+    """The warp at t = 1: the template's grid lines carried by the inverse flow into the shape's space,
+    over the shape (grey) and the decoded shape's boundary."""
+    from PIL import Image, ImageDraw
+
+    inside = shape.inside(grid_points(2, size)).reshape(size, size)
+    picture = Image.fromarray(np.where(inside[::-1, :, None], np.uint8(200), np.uint8(255)).repeat(3, axis=2))
+    draw = ImageDraw.Draw(picture)
+    ticks = np.linspace(-1.0, 1.0, lines)
+    run = np.linspace(-1.0, 1.0, samples)
+    polylines = [np.stack([np.full(samples, u), run], 1) for u in ticks] + \
+        [np.stack([run, np.full(samples, u)], 1) for u in ticks]
+    carried, _ = result.warp(index, np.concatenate(polylines), 1.0, 0.0)
+    for k in range(len(polylines)):
+        line = carried[k * samples:(k + 1) * samples]
+        pixels = [((x + 1) / 2 * size, (1 - y) / 2 * size) for x, y in line]
+        draw.line(pixels, fill=(40, 90, 200), width=1)
+    decoded = result.model.inside(result.decode(index, 1.0, grid_points(2, size))).reshape(size, size)
+    image = np.asarray(picture).copy()
+    edge = np.zeros_like(decoded)
+    edge[1:, :] |= decoded[1:, :] != decoded[:-1, :]
+    edge[:, 1:] |= decoded[:, 1:] != decoded[:, :-1]
+    image[edge[::-1]] = TARGET
+    return image
+
+
+def write_run(folder: Path, result: TemplateResult) -> None:
+    """One run's files: template.npz, template_field.npz (the template as a drskel field), losses.csv."""
+    folder.mkdir(parents=True, exist_ok=True)
+    result.save(folder / "template.npz")
+    result.template.save(folder / "template_field.npz", extra={"source": "drskel.template"})
+    if result.history.size:
+        header = ",".join(result.columns)
+        np.savetxt(folder / "losses.csv", result.history, delimiter=",", header=header, comments="")
+
+
+def run_metrics(result: TemplateResult, shapes: Sequence[Shape], resolution: int = 256) -> dict:
+    """Every measure of one run that applies to its shapes (2D squares: all of them)."""
+    summary = {"reconstruction_iou": [metrics.reconstruction_iou(result, i, s, resolution) for i, s in enumerate(shapes)],
+               "killing_energy": float(np.mean([metrics.killing_energy(result, i, result.dim) for i in range(len(shapes))])),
+               "fit_seconds": result.seconds}
+    if result.dim == 2:
+        squareness, fitted = metrics.template_squareness(result, resolution)
+        summary["template_square_iou"], summary["template_square"] = squareness, fitted
+        rigidity = [metrics.warp_rigidity(result, i, s) for i, s in enumerate(shapes)]
+        summary["kabsch_rms"] = [r["kabsch_rms"] for r in rigidity]
+        summary["det_in_band"] = [r["det_in_band"] for r in rigidity]
+        summary["det_range"] = [[r["det_min"], r["det_max"]] for r in rigidity]
+        if all(s.pose is not None for s in shapes) and len(shapes) >= 2:
+            center0, angle0 = metrics.pose_of(shapes[0])
+            relative = []
+            for k in range(1, len(shapes)):
+                angle, mapped = metrics.relative_pose(rigidity[0], rigidity[k], center0)
+                center, expected = metrics.pose_of(shapes[k])
+                relative.append({"rotation": angle, "expected_rotation": expected - angle0,
+                                 "translation_error": float(np.linalg.norm(mapped - center))})
+            summary["relative_pose"] = relative
+        summary["side"] = fitted[3]
+    return summary
+
+
+def write_outputs(out: Path, runs: Mapping[str, TemplateResult], shapes: Sequence[Shape], extra: dict | None = None,
+                  figures: bool = True) -> dict:
+    """Write every output of a run (one or several fits of the same shapes) atomically into ``out``."""
+    from drskel.viz.figures2d import contact_sheet, write_srgb_png
+
+    summary = {"shapes": [s.name for s in shapes], "runs": {}, **(extra or {})}
+    with atomic_folder(out) as work:
+        for name, result in runs.items():
+            write_run(work / name, result)
+            summary["runs"][name] = run_metrics(result, shapes)
+            if figures and result.dim == 2:
+                for index, shape in enumerate(shapes):
+                    write_srgb_png(work / name / f"warp_grid_{index}.png", deformed_grid_image(result, index, shape))
+        if figures and all(r.dim == 2 for r in runs.values()):
+            contact_sheet(work / "figure1.png", decoding_tiles(runs, shapes), columns=len(TIMES), tile=128)
+        write_json(work / "metrics.json", summary)
+    log.info("wrote %s", out)
+    return summary

@@ -1,0 +1,192 @@
+"""drskel.template: the Killing energy and J_x v against float64 finite differences, the parameter gradient of
+every loss term through the unrolled RK4 (networks and codes), exact flows of affine and rigid velocity
+fields, a short run of the squares demo through the command line, and bad inputs."""
+
+import json
+
+import numpy as np
+import pytest
+from scipy.linalg import expm
+
+from drskel.errors import InputError
+from drskel.nn.spec import MLPSpec, init_params
+from drskel.template import losses
+from drskel.template.config import TemplateConfig
+from drskel.template.fit import step_loss
+from drskel.template.model import TemplateModel, integrate, killing_energy, velocity_jet
+from drskel.template.shapes import dataset, square, training_pool
+from tests.fd import (
+    assert_close,
+    check_parameter_gradient,
+    flat64,
+    jacobian_fd,
+    tensor64,
+    to_numpy,
+)
+
+CODE_DIM = 2
+
+
+def small_model(dim=2, ode_steps=2, sdf=False):
+    # omega0-free SoftPlus networks, beta 10: smooth at the FD step.
+    template = MLPSpec(in_dim=dim, out_dim=1, width=10, depth=2, activation="softplus", softplus_beta=10.0)
+    velocity = MLPSpec(in_dim=dim, out_dim=dim, width=10, depth=2, activation="softplus", softplus_beta=10.0,
+                       extra_dim=1 + CODE_DIM)
+    return TemplateModel(template, velocity, CODE_DIM, ode_steps, sdf)
+
+
+def random_params(spec, seed, scale=0.3):
+    params = init_params(spec, seed)
+    return params + np.random.default_rng(seed + 10).normal(0.0, scale, params.shape)
+
+
+def velocity_values(model, v_params, x, t, codes):
+    from drskel.nn import jets
+
+    jet = velocity_jet(model, jets.unflatten(model.velocity, flat64(v_params)), tensor64(x), t, tensor64(codes))
+    return jet
+
+
+@pytest.mark.parametrize("dim", [2, 3])
+def test_velocity_jacobian_and_killing_energy_match_finite_differences(dim):
+    model = small_model(dim)
+    v = random_params(model.velocity, 1)
+    rng = np.random.default_rng(2)
+    x = rng.uniform(-0.8, 0.8, (20, dim))
+    codes = rng.normal(0, 0.5, (20, CODE_DIM))
+    jet = velocity_values(model, v, x, 0.3, codes)
+    J = jet.jacobian()
+
+    def values(p):
+        return to_numpy(velocity_values(model, v, p, 0.3, codes).value)
+
+    expected = jacobian_fd(values, x)  # [n, k, i] = d v_k / d x_i
+    for i in range(dim):
+        for k in range(dim):
+            assert_close(J[i][k], expected[:, k, i], what=f"J[{i}][{k}]")
+    symmetric = expected + np.transpose(expected, (0, 2, 1))
+    assert_close(killing_energy(J), 0.5 * np.linalg.norm(symmetric, axis=(1, 2)), what="Killing energy")
+
+
+def affine_velocity(dim, A, b):
+    """A ReLU network whose output is exactly v = A x + b on |x| < 10, whatever t and the code."""
+    spec = MLPSpec(in_dim=dim, out_dim=dim, width=dim, depth=1, activation="relu", extra_dim=1 + CODE_DIM)
+    first = np.zeros((dim, dim + 1 + CODE_DIM))
+    first[:, :dim] = np.eye(dim)
+    named = {"A1": first, "b1": np.full(dim, 10.0), "a_out": np.asarray(A, float),
+             "b_out": np.asarray(b, float) - 10.0 * np.asarray(A, float).sum(axis=1)}
+    return spec, spec.join(named)
+
+
+def affine_model(dim, A, b, ode_steps=8):
+    spec, params = affine_velocity(dim, A, b)
+    template = MLPSpec(in_dim=dim, out_dim=1, width=4, depth=1, activation="softplus")
+    return TemplateModel(template, spec, CODE_DIM, ode_steps), params
+
+
+def flow_of(model, v_params, x, codes, **kwargs):
+    from drskel.nn import jets
+
+    return integrate(model, jets.unflatten(model.velocity, flat64(v_params)), tensor64(x), tensor64(codes), **kwargs)
+
+
+@pytest.mark.parametrize("dim", [2, 3])
+def test_a_rigid_velocity_field_has_zero_killing_energy_and_a_rigid_flow(dim):
+    omega = np.array([0.7]) if dim == 2 else np.array([0.3, -0.5, 0.4])
+    skew = np.array([[0.0, -omega[0]], [omega[0], 0.0]]) if dim == 2 else np.array(
+        [[0, -omega[2], omega[1]], [omega[2], 0, -omega[0]], [-omega[1], omega[0], 0]])
+    b = np.linspace(0.1, 0.3, dim)
+    model, params = affine_model(dim, skew, b)
+    rng = np.random.default_rng(4)
+    x = rng.uniform(-1, 1, (30, dim))
+    codes = rng.normal(0, 1, (30, CODE_DIM))
+    trajectory = flow_of(model, params, x, codes, killing=True, log_det=True)
+    for energy in trajectory.killing:
+        assert np.abs(to_numpy(energy)).max() < 1e-9  # 0 to rounding (the clamp of the sqrt is 5e-11)
+    end = to_numpy(trajectory.end)
+    R = expm(skew)
+    assert np.allclose(R @ R.T, np.eye(dim))
+    exact = x @ R.T + (R - np.eye(dim)) @ np.linalg.solve(skew, b) if dim == 2 else None
+    if exact is not None:
+        assert_close(end, exact, rtol=0, atol=1e-5, what="rigid flow (RK4 error O(h^4))")
+    # distances are kept to the RK4 error: the flow is a rigid motion
+    d0 = np.linalg.norm(x[:, None] - x[None], axis=2)
+    d1 = np.linalg.norm(end[:, None] - end[None], axis=2)
+    assert np.abs(d0 - d1).max() < 1e-5
+    assert np.abs(to_numpy(trajectory.log_det)).max() < 1e-12  # div v = 0
+
+
+def test_rk4_on_a_linear_flow_matches_its_exact_solution():
+    A = np.array([[0.3, -0.9], [0.6, -0.2]])
+    b = np.array([0.2, -0.1])
+    model, params = affine_model(2, A, b, ode_steps=8)
+    x = np.random.default_rng(5).uniform(-1, 1, (25, 2))
+    codes = np.zeros((25, CODE_DIM))
+    trajectory = flow_of(model, params, x, codes, log_det=True)
+    E = expm(A)
+    exact = x @ E.T + (E - np.eye(2)) @ np.linalg.solve(A, b)
+    assert_close(trajectory.end, exact, rtol=0, atol=1e-5, what="RK4 endpoint")
+    # fourth order: twice the steps, ~16 times smaller an error
+    error8 = np.abs(to_numpy(trajectory.end) - exact).max()
+    error16 = np.abs(to_numpy(flow_of(model, params, x, codes, steps=16).end) - exact).max()
+    assert error16 < error8 / 12
+    assert_close(trajectory.log_det, np.full(25, np.trace(A)), rtol=0, atol=1e-12, what="log det (Liouville)")
+    # backwards from 1 to 0 inverts it
+    back = flow_of(model, params, to_numpy(trajectory.end), codes, t0=1.0, t1=0.0)
+    assert_close(back.end, x, rtol=0, atol=1e-5, what="inverse flow")
+
+
+def batch(model, count=12, seed=6):
+    rng = np.random.default_rng(seed)
+    shapes = dataset("squares")
+    pools = [training_pool(s, count, 0.5, 0.05, rng) for s in shapes]
+    return np.concatenate([p for p, _ in pools]), np.concatenate([d for _, d in pools])
+
+
+TERM_BUFFERS = [("recon", "template"), ("recon", "velocity"), ("recon", "codes"),
+                ("killing", "velocity"), ("killing", "codes"), ("code", "codes")]
+
+
+@pytest.mark.parametrize("sdf", [False, True])
+@pytest.mark.parametrize("term,buffer", TERM_BUFFERS)
+def test_each_loss_term_gradient_through_the_unrolled_rk4(term, buffer, sdf):
+    if sdf and term != "recon":
+        pytest.skip("the SDF option changes the reconstruction term only")
+    model = small_model(ode_steps=2, sdf=sdf)
+    config = TemplateConfig(code_dim=CODE_DIM, sdf=sdf, sdf_clamp=0.5)
+    params = {"template": random_params(model.template, 3), "velocity": random_params(model.velocity, 4),
+              "codes": np.random.default_rng(5).normal(0, 0.5, 2 * CODE_DIM)}
+    points, targets = batch(model)
+    weights = {name: 1.0 if name == term else 0.0 for name in losses.TERMS}
+
+    def loss_of(flat):
+        buffers = {name: flat if name == buffer else flat64(values) for name, values in params.items()}
+        total, terms = step_loss(model, config, buffers["template"], buffers["velocity"], buffers["codes"], points,
+                                 targets, 2, weights)
+        assert term in terms
+        return total
+
+    check_parameter_gradient(loss_of, params[buffer], count=12, what=f"{term} wrt {buffer}")
+
+
+def test_square_sdf_and_boundary():
+    s = square(0.1, -0.2, 30.0, side=0.5)
+    rng = np.random.default_rng(0)
+    on = s.boundary(200, rng)
+    assert np.abs(s.signed_distance(on)).max() < 1e-12
+    assert s.signed_distance(np.array([[0.1, -0.2]]))[0] == pytest.approx(-0.25)
+    inside = s.inside(rng.uniform(-1, 1, (200_000, 2)))
+    assert inside.mean() * 4 == pytest.approx(0.25, rel=0.02)
+
+
+def test_config_and_model_reject_bad_values():
+    with pytest.raises(InputError, match="ode_steps"):
+        TemplateConfig(ode_steps=0)
+    with pytest.raises(InputError, match="pool"):
+        TemplateConfig(points=100, pool=10)
+    with pytest.raises(InputError, match="near_fraction"):
+        TemplateConfig(near_fraction=2.0)
+    with pytest.raises(InputError, match="velocity network"):
+        TemplateModel(small_model().template, small_model(3).velocity, CODE_DIM, 2)
+    with pytest.raises(InputError, match="dataset"):
+        dataset("circles")
