@@ -190,3 +190,86 @@ def test_config_and_model_reject_bad_values():
         TemplateModel(small_model().template, small_model(3).velocity, CODE_DIM, 2)
     with pytest.raises(InputError, match="dataset"):
         dataset("circles")
+
+
+TINY = ["--steps", "4", "--points", "32", "--pool", "128", "--width", "8", "--depth", "2", "--ode-steps", "2",
+        "--code-dim", "2", "--encode-steps", "3", "--metric-resolution", "32", "--threads", "1", "--backend", "llvm", "--log-level", "WARNING"]
+
+
+def test_the_squares_demo_writes_every_output_with_and_without_the_killing_term(tmp_path):
+    from drskel.cli.template import main
+    from drskel.fields.analytic import evaluate
+    from drskel.template.result import load_template
+
+    out = tmp_path / "demo"
+    assert main([*TINY, "--out", str(out)]) == 0
+    summary = json.loads((out / "metrics.json").read_text())
+    assert set(summary["runs"]) == {"killing", "no_killing"}
+    for run in ("killing", "no_killing"):
+        metrics = summary["runs"][run]
+        assert len(metrics["reconstruction_iou"]) == 2 and 0 <= min(metrics["reconstruction_iou"]) <= 1
+        assert {"template_square_iou", "kabsch_rms", "det_in_band", "relative_pose", "killing_energy"} <= set(metrics)
+        assert (out / run / "warp_grid_1.png").stat().st_size > 0
+        result = load_template(out / run / "template.npz")
+        assert result.codes.shape == (2, 2)
+        assert result.decode(0, 0.5, resolution=16).shape == (16, 16)
+        # the template file is a field of the protocol: evaluate it per lane
+        from drskel.fields.neural import load_field
+
+        u, grad = evaluate(load_field(out / run / "template_field.npz"), np.zeros((3, 2)))
+        assert u.shape == (3,) and grad.shape == (3, 2)
+    assert (out / "figure1.png").stat().st_size > 0
+    assert not list(tmp_path.glob(".demo*"))  # the temporary and partial folders are gone
+    history = np.loadtxt(out / "killing" / "losses.csv", delimiter=",", skiprows=1)
+    assert history.shape[0] == 4 and np.all(np.isfinite(history))
+
+
+def test_fit_is_seeded_and_encode_optimises_a_code_alone():
+    from drskel.template.fit import fit_template
+
+    config = TemplateConfig(steps=3, points=32, pool=64, width=8, depth=2, ode_steps=2, code_dim=2, encode_steps=5)
+    shapes = dataset("squares")
+    first, second = fit_template(shapes, config), fit_template(shapes, config)
+    for name in ("template", "velocity", "codes"):
+        assert np.array_equal(first.params[name], second.params[name])
+    code = first.encode(square(0.1, 0.0, 10.0))
+    assert code.shape == (2,) and np.all(np.isfinite(code))
+    # the networks were not touched
+    assert np.array_equal(first.params["velocity"], second.params["velocity"])
+
+
+def test_an_interrupted_run_resumes_to_the_same_weights(tmp_path):
+    import threading
+
+    from drskel.template.pipeline import learn
+
+    config = TemplateConfig(steps=6, points=32, pool=64, width=8, depth=2, ode_steps=2, code_dim=2)
+    whole = learn(["squares"], config, tmp_path / "whole", figures=False, resolution=32).result
+    stop = threading.Event()
+
+    def progress(steps):
+        return lambda step, row: stop.set() if step == 2 else None
+
+    out = tmp_path / "cut"
+    cut = learn(["squares"], config, out, progress=progress, stop=stop, figures=False, resolution=32)
+    assert cut.interrupted is not None and cut.interrupted.exists() and not out.exists()
+    resumed = learn(["squares"], config, out, resume=True, figures=False, resolution=32).result
+    for name in ("template", "velocity", "codes"):
+        assert np.array_equal(whole.params[name], resumed.params[name])
+    assert (out / "killing" / "template.npz").exists()
+
+
+@pytest.mark.parametrize("argv,message", [
+    (["missing_shape.png"], "no such file"),
+    (["--ode-steps", "0"], "ode_steps"),
+    (["squares", "squares8"], "dataset"),
+    (["--resume"], "resume"),
+])
+def test_bad_inputs_exit_2_with_one_line(tmp_path, capsys, argv, message):
+    from drskel.cli.template import main
+
+    with pytest.raises(SystemExit) as exit_info:
+        main([*TINY, *argv, "--out", str(tmp_path / "x")])
+    assert exit_info.value.code == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and message in err[0], err

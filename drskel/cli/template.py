@@ -34,6 +34,8 @@ def build_parser() -> argparse.ArgumentParser:
                         help="also fit without the Killing term (the unregularised baseline; on for the demo)")
     parser.add_argument("--resume", action="store_true", help="continue the interrupted run of --out")
     parser.add_argument("--no-figures", dest="figures", action="store_false", help="skip the PNG figures")
+    parser.add_argument("--metric-resolution", type=int, default=256,
+                        help="grid of the metrics: IoUs on resolution^d cell centres of the box (default: 256)")
     add_runtime_arguments(parser)
     add_arguments(parser, TemplateConfig, "template model")
     return parser
@@ -53,10 +55,13 @@ def main(argv: list[str] | None = None) -> int:
     name = sources[0] if len(sources) == 1 else f"{Path(sources[0]).stem}_and_{len(sources) - 1}"
     out = args.out if args.out is not None else Path("out") / f"template_{Path(name).stem}"
     try:
+        if args.metric_resolution < 8:
+            raise InputError(f"--metric-resolution: expected at least 8 cells a side, got {args.metric_resolution}")
         config = TemplateConfig(**overrides_from(args, TemplateConfig))
         start(args)
         learned = learn(sources, config, out, compare=args.compare or demo, resume=args.resume,
-                        progress=lambda steps: Progress(steps), figures=args.figures)
+                        progress=lambda steps: Progress(steps), figures=args.figures,
+                        resolution=args.metric_resolution)
     except (InputError, FitDiverged, BackendError) as error:
         parser.exit(2, f"{parser.prog}: error: {error}\n")
     if learned.interrupted is not None:

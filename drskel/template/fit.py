@@ -9,7 +9,6 @@ template at the endpoints and the Killing energy at every step's points, and mak
 
 from __future__ import annotations
 
-import dataclasses
 import logging
 from typing import Callable, Sequence
 

@@ -150,8 +150,8 @@ class Trajectory(NamedTuple):
 def velocity_jet(model: TemplateModel, layers: Layers, x, t: float, codes):
     """The velocity network's jet at points ``x`` (N, d), time ``t`` and per-point codes (N, code_dim)."""
     T = type(x)
-    count = x.shape[0]
-    time = dr.full(T, t, (count, 1))
+    # Opaque: the time is a kernel input, not a literal, so decoding at another t reuses the kernels.
+    time = dr.opaque(T, float(t), (x.shape[0], 1))
     return Jet(model.velocity, layers, x, dr.concat([time, codes], axis=1))
 
 
@@ -159,20 +159,22 @@ def integrate(model: TemplateModel, layers: Layers, x, codes, t0: float = 0.0, t
               steps: int | None = None, killing: bool = False, log_det: bool = False) -> Trajectory:
     """RK4 from ``t0`` to ``t1`` (``t1 < t0`` integrates backwards: the inverse flow), unrolled.
 
-    ``steps`` defaults to the model's ``ode_steps`` scaled by ``|t1 - t0|`` (at least one). Every stage is
-    differentiable in ``layers``, ``codes`` and ``x``.
+    ``steps`` defaults to the model's ``ode_steps`` (whatever the interval: a partial decoding at t < 1 then
+    compiles the kernels of t = 1, the step and the times being opaque). Every stage is differentiable in
+    ``layers``, ``codes`` and ``x``.
     """
-    if steps is None:
-        steps = max(1, int(round(model.ode_steps * abs(t1 - t0))))
+    steps = model.ode_steps if steps is None else steps
     h = (t1 - t0) / steps
+    T = type(x)
+    half_step, whole_step, sixth = dr.opaque(T, 0.5 * h), dr.opaque(T, h), dr.opaque(T, h / 6.0)
     energies, div_sum = [], None
     for k in range(steps):
         t = t0 + k * h
         slopes, divs = [], []
         point = x
-        for stage, (dt, weight) in enumerate(((0.0, 1.0), (0.5, 2.0), (0.5, 2.0), (1.0, 1.0))):
+        for stage, dt in enumerate((0.0, 0.5, 0.5, 1.0)):
             if stage > 0:
-                point = x + (dt * h) * slopes[-1]
+                point = x + (half_step if dt == 0.5 else whole_step) * slopes[-1]
             jet = velocity_jet(model, layers, point, t + dt * h, codes)
             slopes.append(stack(jet.value))
             if (killing and stage == 0) or log_det:
@@ -181,9 +183,9 @@ def integrate(model: TemplateModel, layers: Layers, x, codes, t0: float = 0.0, t
                     energies.append(killing_energy(J))
                 if log_det:
                     divs.append(jets.divergence(J))
-        x = x + (h / 6.0) * (slopes[0] + 2.0 * slopes[1] + 2.0 * slopes[2] + slopes[3])
+        x = x + sixth * (slopes[0] + 2.0 * slopes[1] + 2.0 * slopes[2] + slopes[3])
         if log_det:
-            step_div = (h / 6.0) * (divs[0] + 2.0 * divs[1] + 2.0 * divs[2] + divs[3])
+            step_div = sixth * (divs[0] + 2.0 * divs[1] + 2.0 * divs[2] + divs[3])
             div_sum = step_div if div_sum is None else div_sum + step_div
     return Trajectory(x, energies, div_sum)
 

@@ -121,14 +121,15 @@ def write_run(folder: Path, result: TemplateResult) -> None:
 
 
 def run_metrics(result: TemplateResult, shapes: Sequence[Shape], resolution: int = 256) -> dict:
-    """Every measure of one run that applies to its shapes (2D squares: all of them)."""
+    """Every measure of one run that applies to its shapes (2D squares: all of them), on grids of
+    ``resolution`` (IoUs), resolution / 4 (Killing energy) and 3 resolution / 8 (rigidity)."""
+    killing = [metrics.killing_energy(result, i, result.dim, max(resolution // 4, 4)) for i in range(len(shapes))]
     summary = {"reconstruction_iou": [metrics.reconstruction_iou(result, i, s, resolution) for i, s in enumerate(shapes)],
-               "killing_energy": float(np.mean([metrics.killing_energy(result, i, result.dim) for i in range(len(shapes))])),
-               "fit_seconds": result.seconds}
+               "killing_energy": float(np.mean(killing)), "fit_seconds": result.seconds}
     if result.dim == 2:
         squareness, fitted = metrics.template_squareness(result, resolution)
         summary["template_square_iou"], summary["template_square"] = squareness, fitted
-        rigidity = [metrics.warp_rigidity(result, i, s) for i, s in enumerate(shapes)]
+        rigidity = [metrics.warp_rigidity(result, i, s, max(3 * resolution // 8, 8)) for i, s in enumerate(shapes)]
         summary["kabsch_rms"] = [r["kabsch_rms"] for r in rigidity]
         summary["det_in_band"] = [r["det_in_band"] for r in rigidity]
         summary["det_range"] = [[r["det_min"], r["det_max"]] for r in rigidity]
@@ -146,7 +147,7 @@ def run_metrics(result: TemplateResult, shapes: Sequence[Shape], resolution: int
 
 
 def write_outputs(out: Path, runs: Mapping[str, TemplateResult], shapes: Sequence[Shape], extra: dict | None = None,
-                  figures: bool = True) -> dict:
+                  figures: bool = True, resolution: int = 256) -> dict:
     """Write every output of a run (one or several fits of the same shapes) atomically into ``out``."""
     from drskel.viz.figures2d import contact_sheet, write_srgb_png
 
@@ -154,12 +155,14 @@ def write_outputs(out: Path, runs: Mapping[str, TemplateResult], shapes: Sequenc
     with atomic_folder(out) as work:
         for name, result in runs.items():
             write_run(work / name, result)
-            summary["runs"][name] = run_metrics(result, shapes)
+            summary["runs"][name] = run_metrics(result, shapes, resolution)
             if figures and result.dim == 2:
                 for index, shape in enumerate(shapes):
-                    write_srgb_png(work / name / f"warp_grid_{index}.png", deformed_grid_image(result, index, shape))
+                    image = deformed_grid_image(result, index, shape, size=min(resolution, 256))
+                    write_srgb_png(work / name / f"warp_grid_{index}.png", image)
         if figures and all(r.dim == 2 for r in runs.values()):
-            contact_sheet(work / "figure1.png", decoding_tiles(runs, shapes), columns=len(TIMES), tile=128)
+            contact_sheet(work / "figure1.png", decoding_tiles(runs, shapes, resolution=min(resolution, 128)),
+                          columns=len(TIMES), tile=128)
         write_json(work / "metrics.json", summary)
     log.info("wrote %s", out)
     return summary

@@ -57,7 +57,7 @@ def run_configs(config: TemplateConfig, compare: bool) -> dict[str, TemplateConf
 
 def learn(sources: Sequence[str] | Sequence[Shape], config: TemplateConfig = TemplateConfig(), out: Path | None = None,
           compare: bool = False, resume: bool = False, progress: Callable[[int], Callable] | None = None,
-          figures: bool = True, stop=None) -> LearnResult:
+          figures: bool = True, stop=None, resolution: int = 256) -> LearnResult:
     """Learn a template of ``sources`` (a dataset name, files, or :class:`Shape` objects).
 
     Parameters
@@ -73,6 +73,8 @@ def learn(sources: Sequence[str] | Sequence[Shape], config: TemplateConfig = Tem
         Continue an interrupted run of the same ``out`` and config.
     progress : callable, optional
         ``steps -> callback`` for each fit (e.g. :class:`drskel.nn.loop.Progress`).
+    figures, resolution
+        Write the PNG figures; the grid of the metrics (IoUs at resolution^d).
     """
     if sources and all(isinstance(s, Shape) for s in sources):
         shapes, normalization = list(sources), None
@@ -110,7 +112,8 @@ def learn(sources: Sequence[str] | Sequence[Shape], config: TemplateConfig = Tem
         runs[name] = result
     summary = None
     if out is not None:
-        summary = write_outputs(Path(out), runs, shapes, {"config": dataclasses.asdict(config)}, figures=figures)
+        summary = write_outputs(Path(out), runs, shapes, {"config": dataclasses.asdict(config)}, figures=figures,
+                                resolution=resolution)
         if partial.exists():
             shutil.rmtree(partial)
     return LearnResult(runs, shapes, summary)

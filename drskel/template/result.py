@@ -16,7 +16,13 @@ from drskel.errors import InputError
 from drskel.nn import jets
 from drskel.runtime import backend
 from drskel.template.config import TemplateConfig
-from drskel.template.model import TemplateModel, integrate, killing_energy, template_values, velocity_jet
+from drskel.template.model import (
+    TemplateModel,
+    integrate,
+    killing_energy,
+    template_values,
+    velocity_jet,
+)
 
 FORMAT = "drskel-template-1"
 CHUNK = 8192
@@ -113,7 +119,7 @@ class TemplateResult:
         z = self._codes_tensor(code)
 
         def run(x):
-            end = integrate(self.model, v_layers, x, z, 0.0, float(t)).end if t != 0 else x
+            end = integrate(self.model, v_layers, x, z, 0.0, float(t)).end
             return [template_values(self.model, f_layers, end)]
 
         values = _chunked(run, points, 1)[0]
