@@ -192,7 +192,7 @@ def test_config_and_model_reject_bad_values():
         dataset("circles")
 
 
-TINY = ["--steps", "4", "--points", "32", "--pool", "128", "--width", "8", "--depth", "2", "--ode-steps", "2",
+TINY = ["--steps", "4", "--points", "32", "--pool", "128", "--width", "8", "--velocity-width", "8", "--depth", "2", "--ode-steps", "2",
         "--code-dim", "2", "--encode-steps", "3", "--metric-resolution", "32", "--threads", "1", "--backend", "llvm", "--log-level", "WARNING"]
 
 
@@ -227,7 +227,8 @@ def test_the_squares_demo_writes_every_output_with_and_without_the_killing_term(
 def test_fit_is_seeded_and_encode_optimises_a_code_alone():
     from drskel.template.fit import fit_template
 
-    config = TemplateConfig(steps=3, points=32, pool=64, width=8, depth=2, ode_steps=2, code_dim=2, encode_steps=5)
+    config = TemplateConfig(steps=3, points=32, pool=64, width=8, velocity_width=8, depth=2, ode_steps=2, code_dim=2,
+                            encode_steps=5)
     shapes = dataset("squares")
     first, second = fit_template(shapes, config), fit_template(shapes, config)
     for name in ("template", "velocity", "codes"):
@@ -243,7 +244,7 @@ def test_an_interrupted_run_resumes_to_the_same_weights(tmp_path):
 
     from drskel.template.pipeline import learn
 
-    config = TemplateConfig(steps=6, points=32, pool=64, width=8, depth=2, ode_steps=2, code_dim=2)
+    config = TemplateConfig(steps=6, points=32, pool=64, width=8, velocity_width=8, depth=2, ode_steps=2, code_dim=2)
     whole = learn(["squares"], config, tmp_path / "whole", figures=False, resolution=32).result
     stop = threading.Event()
 

@@ -24,8 +24,9 @@ class TemplateConfig:
 
     # --- networks
     code_dim: int = option(4, "dimension of each shape's latent code (auto-decoder) [NDF, DeepSDF]")
-    width: int = option(64, "neurons per hidden layer of both networks")
+    width: int = option(64, "neurons per hidden layer of the template network f")
     depth: int = option(3, "hidden layers of both networks")
+    velocity_width: int = option(32, "neurons per hidden layer of the velocity network v")
     template_beta: float = option(100.0, "SoftPlus sharpness of the template network f")
     velocity_beta: float = option(10.0, "SoftPlus sharpness of the velocity network v (smooth flows)")
     velocity_init: float = option(0.1, "scale of the velocity network's initial output layer (a near-still start)")
@@ -50,15 +51,16 @@ class TemplateConfig:
     w_killing: float = option(1.0, "weight of the Killing energy of the flow [DSB] (0: the unregularised baseline)")
     w_code: float = option(1e-4, "weight of the codes' L2 prior mean |z|^2 [DeepSDF]")
     # --- encoding an unseen shape (code only, networks frozen)
-    encode_steps: int = option(300, "Adam steps of the code-only optimisation of encode()")
-    encode_lr: float = option(1e-2, "learning rate of encode()")
+    encode_steps: int = option(300, "Adam steps of the code-only optimisation of encode() (from the training "
+                               "code that reconstructs the shape best)")
+    encode_lr: float = option(2e-2, "learning rate of encode() (cosine decay to 5 % of it)")
     # --- data
     extent: float = option(0.7, "file inputs: the shapes' joint bounding box is scaled so its largest half-side is this")
     samples: int = option(20_000, "points sampled on a mesh or an outline (the signed distance of file inputs)")
     seed: int = option(0, "random seed: the same seed and backend give the same weights")
 
     def __post_init__(self):
-        for name in ("code_dim", "width", "depth", "ode_steps", "steps", "points", "pool", "encode_steps", "samples"):
+        for name in ("code_dim", "width", "velocity_width", "depth", "ode_steps", "steps", "points", "pool", "encode_steps", "samples"):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or value < 1:
                 raise InputError(f"{name}: expected a positive integer, got {value!r}")

@@ -40,7 +40,7 @@ BUFFERS = ("template", "velocity", "codes")
 def model_of(config: TemplateConfig, dim: int) -> TemplateModel:
     template = MLPSpec(in_dim=dim, out_dim=1, width=config.width, depth=config.depth, activation="softplus",
                        softplus_beta=config.template_beta)
-    velocity = MLPSpec(in_dim=dim, out_dim=dim, width=config.width, depth=config.depth, activation="softplus",
+    velocity = MLPSpec(in_dim=dim, out_dim=dim, width=config.velocity_width, depth=config.depth, activation="softplus",
                        softplus_beta=config.velocity_beta, extra_dim=1 + config.code_dim)
     return TemplateModel(template, velocity, config.code_dim, config.ode_steps, config.sdf)
 
@@ -157,7 +157,8 @@ def fit_template(shapes: Sequence[Shape], config: TemplateConfig = TemplateConfi
 def encode_code(model: TemplateModel, config: TemplateConfig, params: dict[str, np.ndarray], shape: Shape,
                 steps: int | None = None, callback=None) -> tuple[np.ndarray, np.ndarray]:
     """Optimise one latent code for ``shape`` with both networks frozen (the reconstruction term and the
-    code prior); returns the code (code_dim,) and the history."""
+    code prior), from the training code that reconstructs it best; returns the code (code_dim,) and the
+    history."""
     if shape.dim != model.dim:
         raise InputError(f"{shape.name}: the template is {model.dim}D, the shape {shape.dim}D")
     steps = config.encode_steps if steps is None else steps
@@ -171,11 +172,25 @@ def encode_code(model: TemplateModel, config: TemplateConfig, params: dict[str, 
         return step_loss(model, config, frozen["template"], frozen["velocity"], buffers["codes"], points, targets, 1,
                          weights)
 
-    start = np.zeros(model.code_dim)
+    start = nearest_code(model, config, frozen, params["codes"].reshape(-1, model.code_dim), pools)
     result = run_adam({"codes": start}, step_of, steps,
                       lambda step: cosine_lr(step, steps, config.encode_lr, config.encode_lr * 0.05),
                       losses.TERMS, np.random.default_rng(config.seed + 4), callback=callback)
     return result.params["codes"], result.history
+
+
+def nearest_code(model: TemplateModel, config: TemplateConfig, frozen: dict, codes: np.ndarray, pools: Pools):
+    """The training code of lowest reconstruction loss on a batch of the shape's points (the start of encode)."""
+    points, targets = pools.batch(np.random.default_rng(config.seed + 5))
+    weights = {"recon": 1.0, "killing": 0.0, "code": 0.0}
+    F = backend.current().float_type()
+    losses_of = []
+    with dr.suspend_grad():
+        for code in codes:
+            total, _ = step_loss(model, config, frozen["template"], frozen["velocity"],
+                                 F(backend.aligned_copy(code, np.float32)), points, targets, 1, weights)
+            losses_of.append(float(total.array[0]))
+    return np.array(codes[int(np.argmin(losses_of))], np.float64)
 
 
 # Keep the re-exports that the package's users reach for in one place.
