@@ -219,6 +219,13 @@ def test_the_squares_demo_writes_every_output_with_and_without_the_killing_term(
         u, grad = evaluate(load_field(out / run / "template_field.npz"), np.zeros((3, 2)))
         assert u.shape == (3,) and grad.shape == (3, 2)
     assert (out / "figure1.png").stat().st_size > 0
+    # the template's field goes through the skeleton stage as any fitted field
+    from drskel.cli.skeleton import main as skeleton_main
+
+    assert skeleton_main([str(out / "killing" / "template_field.npz"), "--out", str(tmp_path / "skeleton"),
+                          "--samples", "200", "--repulsion-iterations", "5", "--threads", "1",
+                          "--log-level", "WARNING"]) == 0
+    assert (tmp_path / "skeleton" / "skeleton.json").exists()
     assert not list(tmp_path.glob(".demo*"))  # the temporary and partial folders are gone
     history = np.loadtxt(out / "killing" / "losses.csv", delimiter=",", skiprows=1)
     assert history.shape[0] == 4 and np.all(np.isfinite(history))

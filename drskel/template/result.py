@@ -166,6 +166,7 @@ class TemplateResult:
         occupancy-trained f is divided by its largest gradient norm on a grid of the box, so that the field
         is 1-Lipschitz there (sphere tracing and the skeleton stages take it as a distance bound)."""
         from drskel.fields.neural import FieldSpec, NeuralField
+        from drskel.io.clouds import Normalization
 
         spec = self.model.template
         params = np.array(self.params["template"], np.float64)
@@ -177,7 +178,9 @@ class TemplateResult:
             params = spec.join(named)
         field_spec = FieldSpec(dim=spec.in_dim, width=spec.width, depth=spec.depth, activation=spec.activation,
                                omega0=spec.omega0, softplus_beta=spec.softplus_beta)
-        return NeuralField(field_spec, params, self.normalization)
+        # The identity for built-in shapes (defined in the unit box): the field stages map outputs through it.
+        norm = self.normalization or Normalization(np.zeros(self.dim), 1.0)
+        return NeuralField(field_spec, params, norm)
 
     def template_lipschitz(self, resolution: int | None = None) -> float:
         """The largest |grad f_θ| on a grid of the box (128^2 in 2D, 48^3 in 3D)."""
