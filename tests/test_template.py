@@ -281,3 +281,37 @@ def test_bad_inputs_exit_2_with_one_line(tmp_path, capsys, argv, message):
     assert exit_info.value.code == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and message in err[0], err
+
+
+def test_a_3d_run_on_two_cubes(tmp_path):
+    from drskel.template.pipeline import learn
+
+    config = TemplateConfig(steps=3, points=32, pool=64, width=8, velocity_width=8, depth=2, ode_steps=2, code_dim=2)
+    learned = learn(["cubes"], config, tmp_path / "cubes", resolution=32)
+    metrics = learned.summary["runs"]["killing"]
+    assert len(metrics["reconstruction_iou"]) == 2 and len(metrics["kabsch_rms"]) == 2
+    assert learned.result.dim == 3 and (tmp_path / "cubes" / "killing" / "template_field.npz").exists()
+    s = dataset("cubes")[1]
+    assert np.abs(s.signed_distance(s.boundary(100, np.random.default_rng(0)))).max() < 1e-12
+
+
+def test_image_inputs_share_one_frame(tmp_path):
+    from PIL import Image
+
+    from drskel.cli.template import main
+    from drskel.template.shapes import load_shapes
+
+    paths = []
+    for k, (x0, y0) in enumerate(((10, 30), (34, 14))):
+        ink = np.full((64, 64), 255, np.uint8)
+        ink[y0:y0 + 20, x0:x0 + 20] = 0
+        paths.append(tmp_path / f"square{k}.png")
+        Image.fromarray(ink).save(paths[-1])
+    shapes, norm = load_shapes([str(p) for p in paths], extent=0.7, samples=2000)
+    # the two squares' centres, in the joint frame: apart by the image offset, scaled alike
+    centres = [norm.to_unit(np.array([[x0 + 9.5, 63 - (y0 + 9.5)]]))[0] for x0, y0 in ((10, 30), (34, 14))]
+    for shape, centre in zip(shapes, centres):
+        assert shape.inside(centre[None])[0]
+        assert shape.signed_distance(centre[None])[0] == pytest.approx(-10 * norm.scale, abs=0.6 * norm.scale)
+    assert main([*TINY, *map(str, paths), "--out", str(tmp_path / "out"), "--samples", "2000"]) == 0
+    assert json.loads((tmp_path / "out" / "metrics.json").read_text())["shapes"] == ["square0", "square1"]

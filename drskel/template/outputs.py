@@ -122,17 +122,21 @@ def write_run(folder: Path, result: TemplateResult) -> None:
 
 def run_metrics(result: TemplateResult, shapes: Sequence[Shape], resolution: int = 256) -> dict:
     """Every measure of one run that applies to its shapes (2D squares: all of them), on grids of
-    ``resolution`` (IoUs), resolution / 4 (Killing energy) and 3 resolution / 8 (rigidity)."""
+    ``resolution`` (2D IoUs; resolution / 4 in 3D), resolution / 4 (Killing energy) and 3 resolution / 8
+    (rigidity; 3 resolution / 32 in 3D)."""
     killing = [metrics.killing_energy(result, i, result.dim, max(resolution // 4, 4)) for i in range(len(shapes))]
-    summary = {"reconstruction_iou": [metrics.reconstruction_iou(result, i, s, resolution) for i, s in enumerate(shapes)],
+    iou_resolution = resolution if result.dim == 2 else max(resolution // 4, 8)
+    summary = {"reconstruction_iou": [metrics.reconstruction_iou(result, i, s, iou_resolution)
+                                      for i, s in enumerate(shapes)],
                "killing_energy": float(np.mean(killing)), "fit_seconds": result.seconds}
+    rigidity = [metrics.warp_rigidity(result, i, s, max(3 * resolution // (8 if result.dim == 2 else 32), 8))
+                for i, s in enumerate(shapes)]
+    summary["kabsch_rms"] = [r["kabsch_rms"] for r in rigidity]
+    summary["det_in_band"] = [r["det_in_band"] for r in rigidity]
+    summary["det_range"] = [[r["det_min"], r["det_max"]] for r in rigidity]
     if result.dim == 2:
         squareness, fitted = metrics.template_squareness(result, resolution)
         summary["template_square_iou"], summary["template_square"] = squareness, fitted
-        rigidity = [metrics.warp_rigidity(result, i, s, max(3 * resolution // 8, 8)) for i, s in enumerate(shapes)]
-        summary["kabsch_rms"] = [r["kabsch_rms"] for r in rigidity]
-        summary["det_in_band"] = [r["det_in_band"] for r in rigidity]
-        summary["det_range"] = [[r["det_min"], r["det_max"]] for r in rigidity]
         if all(s.pose is not None for s in shapes) and len(shapes) >= 2:
             center0, angle0 = metrics.pose_of(shapes[0])
             relative = []

@@ -76,6 +76,31 @@ def square(cx: float, cy: float, degrees: float, side: float = SQUARE_SIDE, name
                  (cx, cy, degrees))
 
 
+def cube(center, R: np.ndarray, side: float = SQUARE_SIDE, name: str | None = None) -> Shape:
+    """A cube of ``side`` centred at ``center``, rotated by the 3x3 rotation ``R`` (exact SDF)."""
+    center, R, half = np.asarray(center, np.float64), np.asarray(R, np.float64), side / 2
+
+    def signed_distance(points):
+        q = np.abs((np.asarray(points, np.float64) - center) @ R) - half
+        return np.linalg.norm(np.maximum(q, 0.0), axis=1) + np.minimum(q.max(axis=1), 0.0)
+
+    def boundary(count, rng):
+        local = rng.uniform(-half, half, (count, 3))
+        axis = rng.integers(0, 3, count)
+        local[np.arange(count), axis] = np.where(rng.random(count) < 0.5, -half, half)
+        return local @ R.T + center
+
+    return Shape(name or f"cube({center[0]:+.2f},{center[1]:+.2f},{center[2]:+.2f})", 3, signed_distance, boundary)
+
+
+def rotation_about(axis, degrees: float) -> np.ndarray:
+    """The 3D rotation by ``degrees`` about ``axis`` (Rodrigues)."""
+    axis = np.asarray(axis, np.float64) / np.linalg.norm(axis)
+    K = np.array([[0, -axis[2], axis[1]], [axis[2], 0, -axis[0]], [-axis[1], axis[0], 0]])
+    a = np.radians(degrees)
+    return np.eye(3) + np.sin(a) * K + (1 - np.cos(a)) * K @ K
+
+
 def random_square_poses(count: int, seed: int = 0, max_angle: float = 30.0, max_offset: float = 0.3) -> list[tuple]:
     """``count`` random poses (cx, cy, degrees): centres uniform in [-max_offset, max_offset]^2, angles uniform in
     [-max_angle, max_angle] (well inside the square's 90° symmetry, so that each pose's rotation is unique)."""
@@ -89,6 +114,8 @@ def random_square_poses(count: int, seed: int = 0, max_angle: float = 30.0, max_
 DATASETS: dict[str, Callable[[], list[Shape]]] = {
     "squares": lambda: [square(*pose) for pose in TWO_SQUARES],
     "squares8": lambda: [square(*pose) for pose in random_square_poses(8, seed=8)],
+    # the 3D analogue of the two squares: cubes of side 0.5, the second turned by 30° about (1, 1, 1)
+    "cubes": lambda: [cube((-0.3, -0.2, 0.0), np.eye(3)), cube((0.3, 0.25, 0.1), rotation_about((1, 1, 1), 30.0))],
 }
 
 
