@@ -41,8 +41,8 @@ from drskel.runtime import backend  # noqa: E402
 
 #: The settings of each case on top of TemplateConfig's defaults.
 CASES = {
-    "squares": dict(steps=800, points=1024, ode_steps=4),
-    "squares8": dict(steps=800, points=512, ode_steps=4),
+    "squares": dict(ode_steps=4),
+    "squares8": dict(points=512, ode_steps=4),
 }
 SIDE = 0.5
 
@@ -58,6 +58,7 @@ def cpu_model() -> str:
 
 
 def run_case(case: str, overrides: dict, out: Path, threads: int) -> dict:
+    from drskel.nn.loop import Progress
     from drskel.template import metrics
     from drskel.template.config import TemplateConfig
     from drskel.template.fit import fit_template
@@ -76,7 +77,7 @@ def run_case(case: str, overrides: dict, out: Path, threads: int) -> dict:
     runs = {}
     for name, w in (("killing", config.w_killing), ("no_killing", 0.0)):
         tic = time.perf_counter()
-        result = fit_template(shapes, dataclasses.replace(config, w_killing=w))
+        result = fit_template(shapes, dataclasses.replace(config, w_killing=w), callback=Progress(config.steps))
         seconds = time.perf_counter() - tic
         summary = run_metrics(result, shapes)
         summary["wall_seconds"] = seconds

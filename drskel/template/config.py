@@ -29,7 +29,8 @@ class TemplateConfig:
     velocity_width: int = option(32, "neurons per hidden layer of the velocity network v")
     template_beta: float = option(100.0, "SoftPlus sharpness of the template network f")
     velocity_beta: float = option(10.0, "SoftPlus sharpness of the velocity network v (smooth flows)")
-    velocity_init: float = option(0.1, "scale of the velocity network's initial output layer (a near-still start)")
+    velocity_init: float = option(1.0, "scale of the velocity network's initial output layer (1: He-normal; 0.1 "
+                                  "left the two squares' flows alike: IoU 0.48 after 400 steps)")
     sharpness: float = option(
         100.0, "occupancy: the template's occupancy is sigmoid(-sharpness f) [DSB's sigmoid] with f an SDF-scaled "
         "network (a fixed factor: Adam's steps would take long to grow a steep logit)")
@@ -38,11 +39,11 @@ class TemplateConfig:
     sdf: bool = option(False, "learn a signed distance template (clamped L1 [DeepSDF]) instead of occupancy (BCE [DSB])")
     sdf_clamp: float = option(0.1, "clamp of the SDF loss [DeepSDF: 0.1]")
     # --- optimisation
-    steps: int = option(600, "Adam steps")
-    lr: float = option(2e-3, "learning rate of the networks at the start (cosine decay to lr_final)")
+    steps: int = option(800, "Adam steps")
+    lr: float = option(3e-3, "learning rate of the networks at the start (cosine decay to lr_final)")
     lr_final: float = option(1e-4, "learning rate of the networks at the last step")
-    lr_codes: float = option(5e-3, "learning rate of the latent codes (same decay)")
-    points: int = option(2048, "training points per shape and step (fixed: Dr.Jit bakes batch sizes into kernels)")
+    lr_codes: float = option(1e-2, "learning rate of the latent codes (same decay)")
+    points: int = option(1024, "training points per shape and step (fixed: Dr.Jit bakes batch sizes into kernels)")
     pool: int = option(16384, "labelled points drawn once per shape, from which each step's points are taken")
     near_fraction: float = option(0.5, "fraction of the pool drawn near the boundary (the rest uniform in the box)")
     near_sigma: float = option(0.02, "standard deviation of the near-boundary points' offset (unit-box lengths)")
