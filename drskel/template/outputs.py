@@ -79,7 +79,7 @@ def decoding_tiles(runs: Mapping[str, TemplateResult], shapes: Sequence[Shape], 
             target = shape.inside(points).reshape(resolution, resolution)
             for t in times:
                 inside = result.model.inside(result.decode(index, t, points)).reshape(resolution, resolution)
-                tiles.append((mask_image(inside, target if t == 1.0 else None), f"{run}\n{shape.name[:22]} t={t:g}"))
+                tiles.append((mask_image(inside, target if t == 1.0 else None), f"{run}, shape {index}\nt = {t:g}"))
     return tiles
 
 
