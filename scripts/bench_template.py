@@ -7,7 +7,10 @@ Cases (the test case of Dummer, Strisciuglio & Brune, GeoMedIA 2022):
   [-0.3, 0.3]^2, angles in [-30°, 30°]); the first 7 are learned, the 8th is held out and encoded by a
   code-only optimisation with the networks frozen.
 
-Each case is fitted twice, with the configured Killing weight and with ``w_killing = 0``, and measured by
+Settings: TemplateConfig's defaults (800 Adam steps, 1024 points per shape and step, lr 3e-3 -> 1e-4) with 4 RK4
+steps (a rigid flow of these sizes is integrated to ~1e-6 by 4 steps); ``squares8`` 512 points per shape and 1600
+steps (800 left its IoUs at 0.963-0.973, still improving). Each case is fitted twice, with the configured
+Killing weight and with ``w_killing = 0``, and measured by
 :func:`drskel.template.outputs.run_metrics` (IoUs on the cell centres of a 256^2 grid of the box). Targets:
 
 * reconstruction IoU of every training shape >= 0.98 (both runs);
@@ -42,7 +45,7 @@ from drskel.runtime import backend  # noqa: E402
 #: The settings of each case on top of TemplateConfig's defaults.
 CASES = {
     "squares": dict(ode_steps=4),
-    "squares8": dict(points=512, ode_steps=4),
+    "squares8": dict(points=512, ode_steps=4, steps=1600),
 }
 SIDE = 0.5
 
