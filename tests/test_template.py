@@ -12,8 +12,8 @@ from drskel.errors import InputError
 from drskel.nn.spec import MLPSpec, init_params
 from drskel.template import losses
 from drskel.template.config import TemplateConfig
-from drskel.template.fit import step_loss
 from drskel.template.model import TemplateModel, integrate, killing_energy, velocity_jet
+from drskel.template.objective import step_loss
 from drskel.template.shapes import dataset, square, training_pool
 from tests.fd import (
     assert_close,

@@ -5,9 +5,11 @@ A set of shapes is encoded as one template implicit f_θ and, per shape, a laten
 the Killing energy of the flow keeps the warp near-rigid, so that the template keeps the shapes' structure
 [DSB]. Modules: :mod:`~drskel.template.model` (the networks, the ODE, the Killing energy),
 :mod:`~drskel.template.losses`, :mod:`~drskel.template.config`, :mod:`~drskel.template.shapes` (the data),
-:mod:`~drskel.template.fit` (the fit on :func:`drskel.nn.loop.run_adam` and the code-only encoding),
-:mod:`~drskel.template.result` (decode, warp, encode, files), :mod:`~drskel.template.metrics` and
-:mod:`~drskel.template.outputs` (the figures and files of a run); ``python -m drskel.template``.
+:mod:`~drskel.template.objective` (the loss of a step, the point pools, the code-only encoding),
+:mod:`~drskel.template.fit` (the fit on :func:`drskel.nn.loop.run_adam`), :mod:`~drskel.template.result`
+(decode, warp, encode, files), :mod:`~drskel.template.metrics`, :mod:`~drskel.template.outputs` (the figures and
+files of a run) and :mod:`~drskel.template.pipeline` (:func:`~drskel.template.pipeline.learn`, what
+``python -m drskel.template`` runs).
 
   [DSB] Dummer, Strisciuglio & Brune, "Structure preserving implicit shape encoding via flow regularization",
         GeoMedIA 2022.

@@ -1,10 +1,11 @@
-"""Learning a template and its flows (the auto-decoder), and encoding an unseen shape, on the core's loop.
+"""Learning a template and its flows (the auto-decoder) on the core's loop.
 
 Three buffers are trained by :func:`~drskel.nn.loop.run_adam`: ``template`` (f_θ), ``velocity`` (v_θ) and
 ``codes`` (one row of ``code_dim`` per shape). Each step takes ``points`` labelled points per shape from its
 pool (shape-major, a fixed batch), integrates them from t = 0 to t = 1 through the unrolled RK4, evaluates the
-template at the endpoints and the Killing energy at every step's points, and makes one ``dr.backward``.
-:func:`encode` optimises a new code alone with both networks frozen.
+template at the endpoints and the Killing energy at every step's points, and makes one ``dr.backward``
+(:func:`drskel.template.objective.step_loss`). :meth:`TemplateResult.encode` optimises a new code alone with
+both networks frozen (:func:`drskel.template.objective.encode_code`).
 """
 
 from __future__ import annotations
@@ -12,117 +13,23 @@ from __future__ import annotations
 import logging
 from typing import Callable, Sequence
 
-import drjit as dr
 import numpy as np
 
-from drskel.errors import InputError
 from drskel.nn.loop import Checkpoint, run_adam
-from drskel.nn.schedules import cosine_lr
-from drskel.nn.spec import MLPSpec, init_params
-from drskel.runtime import backend
 from drskel.template import losses
 from drskel.template.config import TemplateConfig
-from drskel.template.model import (
-    TemplateModel,
-    broadcast_codes,
-    code_rows,
-    integrate,
-    template_values,
-    unflatten,
+from drskel.template.objective import (
+    Pools,
+    check_shapes,
+    initial_buffers,
+    lr_of,
+    model_of,
+    step_loss,
 )
-from drskel.template.shapes import Shape, training_pool
+from drskel.template.result import TemplateResult
+from drskel.template.shapes import Shape
 
 log = logging.getLogger(__name__)
-
-BUFFERS = ("template", "velocity", "codes")
-
-
-def model_of(config: TemplateConfig, dim: int) -> TemplateModel:
-    template = MLPSpec(in_dim=dim, out_dim=1, width=config.width, depth=config.depth, activation="softplus",
-                       softplus_beta=config.template_beta)
-    velocity = MLPSpec(in_dim=dim, out_dim=dim, width=config.velocity_width, depth=config.depth, activation="softplus",
-                       softplus_beta=config.velocity_beta, extra_dim=1 + config.code_dim)
-    return TemplateModel(template, velocity, config.code_dim, config.ode_steps, config.sdf)
-
-
-def initial_buffers(model: TemplateModel, config: TemplateConfig, shape_count: int) -> dict[str, np.ndarray]:
-    """f: the geometric initialisation (the SDF of a disk / ball of radius 0.5); v: near zero
-    (``velocity_init``); codes: N(0, code_init^2)."""
-    template = init_params(model.template, config.seed)
-    velocity = init_params(model.velocity, config.seed + 1, output_scale=config.velocity_init)
-    codes = np.random.default_rng(config.seed + 2).normal(0.0, config.code_init, shape_count * model.code_dim)
-    return {"template": template, "velocity": velocity, "codes": codes}
-
-
-def tensor_for(flat, values: np.ndarray):
-    """A tensor of ``values`` in the precision of the Dr.Jit buffer ``flat``."""
-    double = isinstance(flat, backend.current().ad.Float64)
-    dtype = np.float64 if double else np.float32
-    return backend.current().tensor_type(double)(backend.aligned_copy(values, dtype))
-
-
-def reconstruction(model: TemplateModel, values, targets, config: TemplateConfig):
-    """The reconstruction term: BCE of the occupancy sigmoid(-sharpness f) on labels (target SDF < 0), or the
-    clamped L1 SDF loss."""
-    if model.sdf:
-        return losses.clamped_l1(values, targets, config.sdf_clamp)
-    return losses.occupancy_bce(-config.sharpness * values, dr.select(targets < 0, 1.0, 0.0))
-
-
-def step_loss(model: TemplateModel, config: TemplateConfig, template, velocity, codes, points: np.ndarray,
-              targets: np.ndarray, shape_count: int, weights: dict[str, float]):
-    """The weighted loss of one step and its unweighted terms.
-
-    ``template``, ``velocity``, ``codes`` are the flat Dr.Jit buffers; ``points`` (shape_count * M, d) the
-    batch, shape-major, with the targets' signed distances (N,). Terms of weight 0 are skipped.
-    """
-    layers = unflatten(model, template, velocity, codes, shape_count)
-    per_shape = len(points) // shape_count
-    x = tensor_for(template, points)
-    z = broadcast_codes(layers.codes, [per_shape] * shape_count)
-    trajectory = integrate(model, layers.velocity, x, z, killing=weights["killing"] > 0)
-    values = template_values(model, layers.template, trajectory.end)
-    terms = {"recon": reconstruction(model, values, tensor_for(template, targets), config)}
-    if weights["killing"] > 0:
-        terms["killing"] = losses.killing(trajectory.killing)
-    if weights["code"] > 0:
-        terms["code"] = losses.code_prior(layers.codes)
-    T = type(x)
-    total = sum(dr.opaque(T, weights[name]) * term for name, term in terms.items())
-    return total, terms
-
-
-class Pools:
-    """Each shape's labelled points (drawn once) and the per-step batch drawn from them."""
-
-    def __init__(self, shapes: Sequence[Shape], config: TemplateConfig):
-        rng = np.random.default_rng(config.seed + 3)
-        drawn = [training_pool(s, config.pool, config.near_fraction, config.near_sigma, rng) for s in shapes]
-        self.points = [p for p, _ in drawn]
-        self.targets = [d for _, d in drawn]
-        self.per_step = config.points
-
-    def batch(self, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
-        rows = [rng.integers(0, len(p), self.per_step) for p in self.points]
-        return (np.concatenate([p[r] for p, r in zip(self.points, rows)]),
-                np.concatenate([d[r] for d, r in zip(self.targets, rows)]))
-
-
-def lr_of(config: TemplateConfig, steps: int):
-    def rates(step: int) -> dict[str, float]:
-        lr = cosine_lr(step, steps, config.lr, config.lr_final)
-        return {"template": lr, "velocity": lr, "codes": config.lr_codes * lr / config.lr}
-
-    return rates
-
-
-def check_shapes(shapes: Sequence[Shape]) -> int:
-    if not shapes:
-        raise InputError("shapes: expected at least one shape")
-    dims = {s.dim for s in shapes}
-    if len(dims) != 1 or not dims <= {2, 3}:
-        raise InputError(f"shapes: expected shapes of one dimension, 2 or 3, got {sorted(dims)}")
-    return dims.pop()
 
 
 def fit_template(shapes: Sequence[Shape], config: TemplateConfig = TemplateConfig(),
@@ -133,8 +40,6 @@ def fit_template(shapes: Sequence[Shape], config: TemplateConfig = TemplateConfi
     Returns a :class:`~drskel.template.result.TemplateResult`; an interrupted fit (SIGINT, SIGTERM, ``stop``)
     returns the state reached with its ``checkpoint`` set.
     """
-    from drskel.template.result import TemplateResult
-
     dim = check_shapes(shapes)
     model = model_of(config, dim)
     count = len(shapes)
@@ -152,46 +57,3 @@ def fit_template(shapes: Sequence[Shape], config: TemplateConfig = TemplateConfi
                       hint=f"lower --lr (now {config.lr}) or check the input")
     return TemplateResult(model, config, result.params, [s.name for s in shapes], result.history, result.columns,
                           result.seconds, result.checkpoint, normalization)
-
-
-def encode_code(model: TemplateModel, config: TemplateConfig, params: dict[str, np.ndarray], shape: Shape,
-                steps: int | None = None, callback=None) -> tuple[np.ndarray, np.ndarray]:
-    """Optimise one latent code for ``shape`` with both networks frozen (the reconstruction term and the
-    code prior), from the training code that reconstructs it best; returns the code (code_dim,) and the
-    history."""
-    if shape.dim != model.dim:
-        raise InputError(f"{shape.name}: the template is {model.dim}D, the shape {shape.dim}D")
-    steps = config.encode_steps if steps is None else steps
-    F = backend.current().float_type()
-    frozen = {name: F(backend.aligned_copy(params[name], np.float32)) for name in ("template", "velocity")}
-    pools = Pools([shape], config)
-    weights = {**losses.weights_of(config), "killing": 0.0}
-
-    def step_of(step, buffers, rng):
-        points, targets = pools.batch(rng)
-        return step_loss(model, config, frozen["template"], frozen["velocity"], buffers["codes"], points, targets, 1,
-                         weights)
-
-    start = nearest_code(model, config, frozen, params["codes"].reshape(-1, model.code_dim), pools)
-    result = run_adam({"codes": start}, step_of, steps,
-                      lambda step: cosine_lr(step, steps, config.encode_lr, config.encode_lr * 0.05),
-                      losses.TERMS, np.random.default_rng(config.seed + 4), callback=callback)
-    return result.params["codes"], result.history
-
-
-def nearest_code(model: TemplateModel, config: TemplateConfig, frozen: dict, codes: np.ndarray, pools: Pools):
-    """The training code of lowest reconstruction loss on a batch of the shape's points (the start of encode)."""
-    points, targets = pools.batch(np.random.default_rng(config.seed + 5))
-    weights = {"recon": 1.0, "killing": 0.0, "code": 0.0}
-    F = backend.current().float_type()
-    losses_of = []
-    with dr.suspend_grad():
-        for code in codes:
-            total, _ = step_loss(model, config, frozen["template"], frozen["velocity"],
-                                 F(backend.aligned_copy(code, np.float32)), points, targets, 1, weights)
-            losses_of.append(float(total.array[0]))
-    return np.array(codes[int(np.argmin(losses_of))], np.float64)
-
-
-# Keep the re-exports that the package's users reach for in one place.
-__all__ = ["BUFFERS", "code_rows", "encode_code", "fit_template", "initial_buffers", "model_of", "step_loss"]

@@ -194,7 +194,7 @@ class TemplateResult:
     def encode(self, shape, steps: int | None = None) -> np.ndarray:
         """The code of an unseen shape (a :class:`~drskel.template.shapes.Shape`), optimised alone with both
         networks frozen; decode it with ``decode(code, t)``."""
-        from drskel.template.fit import encode_code
+        from drskel.template.objective import encode_code
 
         return encode_code(self.model, self.config, self.params, shape, steps)[0]
 
