@@ -20,7 +20,10 @@ Killing weight and with ``w_killing = 0``, and measured by
 * two squares: relative rotation 30° ± 1° and the first centre carried to the second within 0.01;
 * Killing energy of the regularised run <= 5 % of the unregularised one;
 * held-out pose encoded to IoU >= 0.97;
-* both two-square fits in <= 10 min on the 2 cores.
+* both two-square fits in <= 10 min on the 2 cores;
+* ``spot2`` (3D): the shipped ``spot.obj`` (half-extent 0.3, 20 000 samples: signed distance to the nearest
+  sample, signed by its normal) under two rigid poses like the squares', the same metrics but the squareness
+  (IoUs on a 64^3 grid), the relative rotation as the angle of R_rel R_trueᵀ.
 
 Run each case in its own process (``--case squares``, ``--case squares8``; JSON in ``--out``), then
 ``--report`` prints the table of every JSON found there against its target.
@@ -37,6 +40,8 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
+
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
@@ -46,8 +51,42 @@ from drskel.runtime import backend  # noqa: E402
 CASES = {
     "squares": dict(ode_steps=4),
     "squares8": dict(points=512, ode_steps=4, steps=1600),
+    "spot2": dict(ode_steps=4),
 }
-SIDE = 0.5
+#: The 3D case: the shipped mesh (normalised to a half-extent of 0.3) under two rigid poses, the second turned by
+#: 30° about (1, 1, 1), as the two squares.
+MESH = ROOT.parent / "shared" / "data" / "meshes" / "spot.obj"
+SPOT_POSES = (((1.0, 0.0, 0.0), 0.0, (-0.3, -0.2, 0.0)), ((1.0, 1.0, 1.0), 30.0, (0.3, 0.25, 0.1)))
+
+
+def case_shapes(case: str, config):
+    from drskel.template.shapes import dataset, load_shapes, posed, rotation_about
+
+    if case != "spot2":
+        return dataset(case)
+    mesh = MESH if MESH.exists() else Path("/work/shared/data/meshes/spot.obj")
+    (base,), _ = load_shapes([str(mesh)], extent=0.3, samples=config.samples, seed=config.seed)
+    return [posed(base, rotation_about(axis, degrees), offset, f"spot@{k}")
+            for k, (axis, degrees, offset) in enumerate(SPOT_POSES)]
+
+
+def rigid_relative_pose(result, shapes) -> dict:
+    """3D: the relative rotation of the two warps' rigid fits against the poses' (angle of R_rel R_trueᵀ) and
+    where the first pose's offset is carried."""
+    from drskel.template import metrics
+
+    fits = [metrics.warp_rigidity(result, i, s, 24) for i, s in enumerate(shapes[:2])]
+    (_, R1, t1), (_, R2, t2) = (s.pose for s in shapes[:2])
+    R_rel = fits[1]["rotation"] @ fits[0]["rotation"].T
+    R_true = np.asarray(R2) @ np.asarray(R1).T
+    error = np.degrees(np.arccos(np.clip((np.trace(R_rel @ R_true.T) - 1) / 2, -1, 1)))
+    mapped = fits[1]["rotation"] @ (fits[0]["rotation"].T @ (np.asarray(t1) - fits[0]["translation"])) \
+        + fits[1]["translation"]
+    angle = np.degrees(np.arccos(np.clip((np.trace(R_rel) - 1) / 2, -1, 1)))
+    return {"rotation": float(angle), "expected_rotation": 30.0, "rotation_error": float(error),
+            "translation_error": float(np.linalg.norm(mapped - np.asarray(t2)))}
+#: The length the Kabsch residual is relative to: the square's side; the mesh's largest bounding-box side.
+SIDE = {"squares": 0.5, "squares8": 0.5, "spot2": 0.6}
 
 
 def cpu_model() -> str:
@@ -66,11 +105,10 @@ def run_case(case: str, overrides: dict, out: Path, threads: int) -> dict:
     from drskel.template.config import TemplateConfig
     from drskel.template.fit import fit_template
     from drskel.template.outputs import run_metrics, write_outputs
-    from drskel.template.shapes import dataset
 
     backend.init("llvm", threads)
     config = TemplateConfig(**{**CASES[case], **overrides})
-    shapes = dataset(case)
+    shapes = case_shapes(case, config)
     held_out = None
     if case == "squares8":
         shapes, held_out = shapes[:7], shapes[7]
@@ -84,6 +122,8 @@ def run_case(case: str, overrides: dict, out: Path, threads: int) -> dict:
         seconds = time.perf_counter() - tic
         summary = run_metrics(result, shapes)
         summary["wall_seconds"] = seconds
+        if shapes[0].dim == 3:
+            summary["relative_pose"] = [rigid_relative_pose(result, shapes)]
         if held_out is not None:
             tic = time.perf_counter()
             code = result.encode(held_out)
@@ -118,23 +158,27 @@ def report(out: Path) -> str:
         for name, run in runs.items():
             low = min(run["reconstruction_iou"])
             lines.append(check(f"{name}: min reconstruction IoU", f"{low:.4f}", ">= 0.98", low >= 0.98))
-        lines.append(check("killing: template square IoU", f"{reg['template_square_iou']:.4f}", ">= 0.95",
-                           reg["template_square_iou"] >= 0.95))
-        lines.append(f"| no_killing: template square IoU | {base['template_square_iou']:.4f} | (expected lower) | "
-                     f"{'lower' if base['template_square_iou'] < reg['template_square_iou'] else 'not lower'} |")
+        if "template_square_iou" in reg:
+            lines.append(check("killing: template square IoU", f"{reg['template_square_iou']:.4f}", ">= 0.95",
+                               reg["template_square_iou"] >= 0.95))
+            lower = base["template_square_iou"] < reg["template_square_iou"]
+            lines.append(f"| no_killing: template square IoU | {base['template_square_iou']:.4f} | (expected lower) | "
+                         f"{'lower' if lower else 'not lower'} |")
         rms = max(reg["kabsch_rms"])
-        lines.append(check("killing: max Kabsch RMS / side", f"{rms / SIDE:.4f}", "<= 0.01", rms <= 0.01 * SIDE))
-        lines.append(f"| no_killing: max Kabsch RMS / side | {max(base['kabsch_rms']) / SIDE:.4f} | (reference) | |")
+        lines.append(check("killing: max Kabsch RMS / side", f"{rms / SIDE[case]:.4f}", "<= 0.01", rms <= 0.01 * SIDE[case]))
+        lines.append(f"| no_killing: max Kabsch RMS / side | {max(base['kabsch_rms']) / SIDE[case]:.4f} | (reference) | |")
         band = min(reg["det_in_band"])
         lines.append(check("killing: min fraction det J in [0.98, 1.02]", f"{band:.4f}", ">= 0.99", band >= 0.99))
         lines.append(f"| no_killing: min fraction det J in band | {min(base['det_in_band']):.4f} | (reference) | |")
         if "relative_pose" in reg:
-            rotation_error = max(abs(p["rotation"] - p["expected_rotation"]) for p in reg["relative_pose"])
+            rotation_error = max(p.get("rotation_error", abs(p["rotation"] - p["expected_rotation"]))
+                                 for p in reg["relative_pose"])
             translation = max(p["translation_error"] for p in reg["relative_pose"])
-            what = "relative rotation" if case == "squares" else "max relative rotation error (vs pose 0)"
-            value = f"{reg['relative_pose'][0]['rotation']:.2f}°" if case == "squares" else f"{rotation_error:.2f}°"
-            lines.append(check(f"killing: {what}", value, "30° ± 1°" if case == "squares" else "<= 1°",
-                               rotation_error <= 1.0))
+            two = len(reg["relative_pose"]) == 1
+            what = "relative rotation" if two else "max relative rotation error (vs pose 0)"
+            value = f"{reg['relative_pose'][0]['rotation']:.2f}° (error {rotation_error:.2f}°)" if two else \
+                f"{rotation_error:.2f}°"
+            lines.append(check(f"killing: {what}", value, "30° ± 1°" if two else "<= 1°", rotation_error <= 1.0))
             lines.append(check("killing: max translation error", f"{translation:.4f}", "<= 0.01", translation <= 0.01))
         ratio = reg["killing_energy"] / max(base["killing_energy"], 1e-30)
         lines.append(check("Killing energy killing / no_killing", f"{reg['killing_energy']:.2e} / "
@@ -144,7 +188,7 @@ def report(out: Path) -> str:
                 lines.append(check(f"{name}: held-out pose encoded, IoU", f"{run['held_out_iou']:.4f}", ">= 0.97",
                                    run["held_out_iou"] >= 0.97))
         seconds = reg["wall_seconds"] + base["wall_seconds"]
-        if case == "squares":
+        if case in ("squares", "spot2"):
             lines.append(check("both fits, wall time", f"{seconds / 60:.1f} min", "<= 10 min", seconds <= 600))
         else:
             lines.append(f"| both fits, wall time | {seconds / 60:.1f} min | | |")

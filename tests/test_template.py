@@ -315,3 +315,14 @@ def test_image_inputs_share_one_frame(tmp_path):
         assert shape.signed_distance(centre[None])[0] == pytest.approx(-10 * norm.scale, abs=0.6 * norm.scale)
     assert main([*TINY, *map(str, paths), "--out", str(tmp_path / "out"), "--samples", "2000"]) == 0
     assert json.loads((tmp_path / "out" / "metrics.json").read_text())["shapes"] == ["square0", "square1"]
+
+
+def test_a_posed_shape_carries_its_signed_distance():
+    from drskel.template.shapes import posed, rotation_about
+
+    base = dataset("cubes")[0]
+    R = rotation_about((0, 0, 1), 90.0)
+    moved = posed(base, R, (0.1, 0.0, 0.0))
+    x = np.random.default_rng(1).uniform(-1, 1, (50, 3))
+    assert np.allclose(moved.signed_distance(x @ R.T + [0.1, 0, 0]), base.signed_distance(x))
+    assert np.abs(moved.signed_distance(moved.boundary(50, np.random.default_rng(2)))).max() < 1e-12

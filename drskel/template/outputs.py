@@ -137,7 +137,7 @@ def run_metrics(result: TemplateResult, shapes: Sequence[Shape], resolution: int
     if result.dim == 2:
         squareness, fitted = metrics.template_squareness(result, resolution)
         summary["template_square_iou"], summary["template_square"] = squareness, fitted
-        if all(s.pose is not None for s in shapes) and len(shapes) >= 2:
+        if all(s.pose is not None and s.pose[0] != "rigid" for s in shapes) and len(shapes) >= 2:
             center0, angle0 = metrics.pose_of(shapes[0])
             relative = []
             for k in range(1, len(shapes)):

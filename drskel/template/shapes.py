@@ -37,7 +37,8 @@ class Shape:
     boundary : callable
         ``(count, rng) -> (count, dim)`` points on the boundary.
     pose : tuple or None
-        (center..., angle in degrees) of a built-in square, for the benchmark's ground truth.
+        (cx, cy, angle in degrees) of a built-in square, or ("rigid", R, offset) of a :func:`posed` shape: the
+        benchmark's ground truth.
     """
 
     name: str
@@ -99,6 +100,20 @@ def rotation_about(axis, degrees: float) -> np.ndarray:
     K = np.array([[0, -axis[2], axis[1]], [axis[2], 0, -axis[0]], [-axis[1], axis[0], 0]])
     a = np.radians(degrees)
     return np.eye(3) + np.sin(a) * K + (1 - np.cos(a)) * K @ K
+
+
+def posed(base: Shape, R: np.ndarray, offset, name: str | None = None) -> Shape:
+    """``base`` moved rigidly: x -> R x + offset (R a rotation), its signed distance carried exactly."""
+    R, offset = np.asarray(R, np.float64), np.asarray(offset, np.float64)
+
+    def signed_distance(points):
+        return base.signed_distance((np.asarray(points, np.float64) - offset) @ R)
+
+    def boundary(count, rng):
+        return base.boundary(count, rng) @ R.T + offset
+
+    return Shape(name or f"{base.name}@({', '.join(f'{v:+.2f}' for v in offset)})", base.dim, signed_distance, boundary,
+                 ("rigid", R.tolist(), offset.tolist()))
 
 
 def random_square_poses(count: int, seed: int = 0, max_angle: float = 30.0, max_offset: float = 0.3) -> list[tuple]:
