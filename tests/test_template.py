@@ -326,3 +326,13 @@ def test_a_posed_shape_carries_its_signed_distance():
     x = np.random.default_rng(1).uniform(-1, 1, (50, 3))
     assert np.allclose(moved.signed_distance(x @ R.T + [0.1, 0, 0]), base.signed_distance(x))
     assert np.abs(moved.signed_distance(moved.boundary(50, np.random.default_rng(2)))).max() < 1e-12
+
+
+def test_help_lists_every_option(capsys):
+    from drskel.cli.template import main
+
+    with pytest.raises(SystemExit) as exit_info:
+        main(["--help"])
+    assert exit_info.value.code == 0
+    text = capsys.readouterr().out
+    assert "--w-killing" in text and "--ode-steps" in text and "--sdf" in text

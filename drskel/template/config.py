@@ -54,7 +54,7 @@ class TemplateConfig:
     # --- encoding an unseen shape (code only, networks frozen)
     encode_steps: int = option(300, "Adam steps of the code-only optimisation of encode() (from the training "
                                "code that reconstructs the shape best)")
-    encode_lr: float = option(2e-2, "learning rate of encode() (cosine decay to 5 % of it)")
+    encode_lr: float = option(2e-2, "learning rate of encode() (cosine decay to a twentieth of it)")
     # --- data
     extent: float = option(0.7, "file inputs: the shapes' joint bounding box is scaled so its largest half-side is this")
     samples: int = option(20_000, "points sampled on a mesh or an outline (the signed distance of file inputs)")
