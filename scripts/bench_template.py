@@ -50,7 +50,7 @@ from drskel.runtime import backend  # noqa: E402
 #: The settings of each case on top of TemplateConfig's defaults.
 CASES = {
     "squares": dict(ode_steps=4),
-    "squares8": dict(points=512, ode_steps=4, steps=1600),
+    "squares8": dict(points=512, ode_steps=4, steps=1600, w_killing=3.0, encode_steps=1500, encode_lr=0.05),
     "spot2": dict(ode_steps=4),
 }
 #: The 3D case: the shipped mesh (normalised to a half-extent of 0.3) under two rigid poses, the second turned by
@@ -133,7 +133,7 @@ def run_case(case: str, overrides: dict, out: Path, threads: int) -> dict:
         runs[name] = result
         print(f"{case} {name}: {json.dumps(summary, default=float)[:400]}", flush=True)
     record["load_after"] = os.getloadavg()
-    write_outputs(out / case, runs, shapes, {"bench": case})
+    write_outputs(out / case, runs, shapes, {"bench": case}, summaries=record["runs"])
     (out / f"{case}.json").write_text(json.dumps(record, indent=2, default=float))
     return record
 

@@ -120,7 +120,7 @@ def check_shapes(shapes: Sequence[Shape]) -> int:
 
 
 def encode_code(model: TemplateModel, config: TemplateConfig, params: dict[str, np.ndarray], shape: Shape,
-                steps: int | None = None, callback=None) -> tuple[np.ndarray, np.ndarray]:
+                steps: int | None = None, callback=None, start: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Optimise one latent code for ``shape`` with both networks frozen (the reconstruction term and the
     code prior), from the training code that reconstructs it best; returns the code (code_dim,) and the
     history."""
@@ -137,7 +137,8 @@ def encode_code(model: TemplateModel, config: TemplateConfig, params: dict[str, 
         return step_loss(model, config, frozen["template"], frozen["velocity"], buffers["codes"], points, targets, 1,
                          weights)
 
-    start = nearest_code(model, config, frozen, params["codes"].reshape(-1, model.code_dim), pools)
+    if start is None:
+        start = nearest_code(model, config, frozen, params["codes"].reshape(-1, model.code_dim), pools)
     result = run_adam({"codes": start}, step_of, steps,
                       lambda step: cosine_lr(step, steps, config.encode_lr, config.encode_lr * 0.05),
                       losses.TERMS, np.random.default_rng(config.seed + 4), callback=callback)

@@ -151,15 +151,16 @@ def run_metrics(result: TemplateResult, shapes: Sequence[Shape], resolution: int
 
 
 def write_outputs(out: Path, runs: Mapping[str, TemplateResult], shapes: Sequence[Shape], extra: dict | None = None,
-                  figures: bool = True, resolution: int = 256) -> dict:
-    """Write every output of a run (one or several fits of the same shapes) atomically into ``out``."""
+                  figures: bool = True, resolution: int = 256, summaries: Mapping[str, dict] | None = None) -> dict:
+    """Write every output of a run (one or several fits of the same shapes) atomically into ``out``
+    (``summaries``: the runs' metrics when already measured, else :func:`run_metrics`)."""
     from drskel.viz.figures2d import contact_sheet, write_srgb_png
 
     summary = {"shapes": [s.name for s in shapes], "runs": {}, **(extra or {})}
     with atomic_folder(out) as work:
         for name, result in runs.items():
             write_run(work / name, result)
-            summary["runs"][name] = run_metrics(result, shapes, resolution)
+            summary["runs"][name] = summaries[name] if summaries else run_metrics(result, shapes, resolution)
             if figures and result.dim == 2:
                 for index, shape in enumerate(shapes):
                     image = deformed_grid_image(result, index, shape, size=min(resolution, 256))
