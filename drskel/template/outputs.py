@@ -56,15 +56,19 @@ def _umask() -> int:
     return mask
 
 
+def boundary_pixels(mask: np.ndarray) -> np.ndarray:
+    """The pixels of a boolean image whose upper or left neighbour differs."""
+    edge = np.zeros_like(mask)
+    edge[1:, :] |= mask[1:, :] != mask[:-1, :]
+    edge[:, 1:] |= mask[:, 1:] != mask[:, :-1]
+    return edge
+
+
 def mask_image(inside: np.ndarray, target: np.ndarray | None = None) -> np.ndarray:
     """(R, R) boolean grid ([iy, ix], y up) -> (R, R, 3) uint8 image, ink inside; the target's boundary in red."""
     image = np.where(inside[::-1, :, None], np.array(INK, np.uint8), np.array(PAPER, np.uint8))
     if target is not None:
-        t = target[::-1]
-        edge = np.zeros_like(t)
-        edge[1:, :] |= t[1:, :] != t[:-1, :]
-        edge[:, 1:] |= t[:, 1:] != t[:, :-1]
-        image[edge] = TARGET
+        image[boundary_pixels(target[::-1])] = TARGET
     return image
 
 
@@ -103,10 +107,7 @@ def deformed_grid_image(result: TemplateResult, index: int, shape: Shape, size: 
         draw.line(pixels, fill=(40, 90, 200), width=1)
     decoded = result.model.inside(result.decode(index, 1.0, grid_points(2, size))).reshape(size, size)
     image = np.asarray(picture).copy()
-    edge = np.zeros_like(decoded)
-    edge[1:, :] |= decoded[1:, :] != decoded[:-1, :]
-    edge[:, 1:] |= decoded[:, 1:] != decoded[:, :-1]
-    image[edge[::-1]] = TARGET
+    image[boundary_pixels(decoded[::-1])] = TARGET
     return image
 
 
