@@ -50,7 +50,7 @@ from drskel.runtime import backend  # noqa: E402
 #: The settings of each case on top of TemplateConfig's defaults.
 CASES = {
     "squares": dict(ode_steps=4),
-    "squares8": dict(points=512, ode_steps=4, steps=1600, w_killing=3.0, encode_steps=1500, encode_lr=0.05),
+    "squares8": dict(points=512, ode_steps=4, steps=1600, w_killing=3.0),
     "spot2": dict(ode_steps=4),
 }
 #: The 3D case: the shipped mesh (normalised to a half-extent of 0.3) under two rigid poses, the second turned by
@@ -138,6 +138,27 @@ def run_case(case: str, overrides: dict, out: Path, threads: int) -> dict:
     return record
 
 
+def encode_again(case: str, out: Path, threads: int) -> None:
+    """Encode the held-out pose again with the saved networks of each run (``--encode-only``: after a change
+    of encode()), updating the case's JSON."""
+    from drskel.template import metrics
+    from drskel.template.result import load_template
+    from drskel.template.shapes import dataset
+
+    backend.init("llvm", threads)
+    held_out = dataset(case)[7]
+    record = json.loads((out / f"{case}.json").read_text())
+    for name, summary in record["runs"].items():
+        result = load_template(out / case / name / "template.npz")
+        tic = time.perf_counter()
+        code = result.encode(held_out)
+        summary["held_out_iou"] = metrics.reconstruction_iou(result, code, held_out)
+        summary["encode_seconds"] = time.perf_counter() - tic
+        summary["encode"] = {k: v for k, v in dataclasses.asdict(result.config).items() if k.startswith("encode")}
+        print(f"{case} {name}: held-out IoU {summary['held_out_iou']:.4f} ({summary['encode_seconds']:.0f} s)")
+    (out / f"{case}.json").write_text(json.dumps(record, indent=2, default=float))
+
+
 def check(label: str, value, target: str, met: bool) -> str:
     return f"| {label} | {value} | {target} | {'met' if met else 'MISSED'} |"
 
@@ -203,10 +224,15 @@ def main(argv=None) -> int:
     parser.add_argument("--threads", type=int, default=1)
     parser.add_argument("--steps", type=int, default=None, help="override the cases' step count")
     parser.add_argument("--report", action="store_true", help="print the table of the JSONs in --out")
+    parser.add_argument("--encode-only", action="store_true",
+                        help="squares8: encode the held-out pose again with the saved networks (no fit)")
     args = parser.parse_args(argv)
     args.out.mkdir(parents=True, exist_ok=True)
+    if args.encode_only:
+        encode_again("squares8", args.out, args.threads)
+        args.report = True
     overrides = {} if args.steps is None else {"steps": args.steps}
-    for case in args.case or ([] if args.report else sorted(CASES)):
+    for case in [] if args.encode_only else (args.case or ([] if args.report else sorted(CASES))):
         run_case(case, overrides, args.out, args.threads)
     text = report(args.out)
     (args.out / "report.md").write_text(text + "\n")

@@ -52,16 +52,20 @@ class TemplateConfig:
     w_killing: float = option(1.0, "weight of the Killing energy of the flow [DSB] (0: the unregularised baseline)")
     w_code: float = option(1e-4, "weight of the codes' L2 prior mean |z|^2 [DeepSDF]")
     # --- encoding an unseen shape (code only, networks frozen)
-    encode_steps: int = option(300, "Adam steps of the code-only optimisation of encode() (from the training "
-                               "code that reconstructs the shape best)")
-    encode_lr: float = option(2e-2, "learning rate of encode() (cosine decay to a twentieth of it)")
+    encode_steps: int = option(600, "Adam steps of each start of the code-only optimisation of encode()")
+    encode_lr: float = option(5e-2, "learning rate of encode() (cosine decay to a twentieth of it)")
+    encode_starts: int = option(
+        8, "starts of encode(): the training codes' mean and the training codes of lowest loss on the shape; the "
+        "code of lowest loss wins (on the 8 poses' held-out square the starts ended at IoU 0.72 to 0.97)")
     # --- data
     extent: float = option(0.7, "file inputs: the shapes' joint bounding box is scaled so its largest half-side is this")
     samples: int = option(20_000, "points sampled on a mesh or an outline (the signed distance of file inputs)")
     seed: int = option(0, "random seed: the same seed and backend give the same weights")
 
     def __post_init__(self):
-        for name in ("code_dim", "width", "velocity_width", "depth", "ode_steps", "steps", "points", "pool", "encode_steps", "samples"):
+        for name in ("code_dim", "width", "velocity_width", "depth", "ode_steps", "steps", "points", "pool",
+                     "encode_steps", "encode_starts",
+                     "samples"):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or value < 1:
                 raise InputError(f"{name}: expected a positive integer, got {value!r}")

@@ -122,8 +122,12 @@ def check_shapes(shapes: Sequence[Shape]) -> int:
 def encode_code(model: TemplateModel, config: TemplateConfig, params: dict[str, np.ndarray], shape: Shape,
                 steps: int | None = None, callback=None, start: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Optimise one latent code for ``shape`` with both networks frozen (the reconstruction term and the
-    code prior), from the training code that reconstructs it best; returns the code (code_dim,) and the
-    history."""
+    code prior); returns the code (code_dim,) and the history of the chosen start.
+
+    Without ``start``, the optimisation runs from ``encode_starts`` codes (the mean of the training codes and
+    the training codes of lowest reconstruction loss on the shape) and keeps the code of lowest loss on a fixed
+    batch: the code-only problem has local minima (on the 8 poses' held-out square, IoU 0.72 to 0.97 by start).
+    """
     if shape.dim != model.dim:
         raise InputError(f"{shape.name}: the template is {model.dim}D, the shape {shape.dim}D")
     steps = config.encode_steps if steps is None else steps
@@ -137,16 +141,24 @@ def encode_code(model: TemplateModel, config: TemplateConfig, params: dict[str, 
         return step_loss(model, config, frozen["template"], frozen["velocity"], buffers["codes"], points, targets, 1,
                          weights)
 
-    if start is None:
-        start = nearest_code(model, config, frozen, params["codes"].reshape(-1, model.code_dim), pools)
-    result = run_adam({"codes": start}, step_of, steps,
-                      lambda step: cosine_lr(step, steps, config.encode_lr, config.encode_lr * 0.05),
-                      losses.TERMS, np.random.default_rng(config.seed + 4), callback=callback)
-    return result.params["codes"], result.history
+    def optimise(code):
+        result = run_adam({"codes": code}, step_of, steps,
+                          lambda step: cosine_lr(step, steps, config.encode_lr, config.encode_lr * 0.05),
+                          losses.TERMS, np.random.default_rng(config.seed + 4), callback=callback)
+        return result.params["codes"], result.history
+
+    if start is not None:
+        return optimise(np.asarray(start, np.float64))
+    codes = params["codes"].reshape(-1, model.code_dim)
+    ranked = codes[np.argsort(code_losses(model, config, frozen, codes, pools), kind="stable")]
+    starts = [codes.mean(axis=0), *ranked][:config.encode_starts]
+    found = [optimise(np.array(code, np.float64)) for code in starts]
+    final = code_losses(model, config, frozen, np.array([code for code, _ in found]), pools)
+    return found[int(np.argmin(final))]
 
 
-def nearest_code(model: TemplateModel, config: TemplateConfig, frozen: dict, codes: np.ndarray, pools: Pools):
-    """The training code of lowest reconstruction loss on a batch of the shape's points (the start of encode)."""
+def code_losses(model: TemplateModel, config: TemplateConfig, frozen: dict, codes: np.ndarray, pools: Pools) -> list:
+    """The reconstruction loss of each code on one fixed batch of the shape's points."""
     points, targets = pools.batch(np.random.default_rng(config.seed + 5))
     weights = {"recon": 1.0, "killing": 0.0, "code": 0.0}
     F = backend.current().float_type()
@@ -156,4 +168,4 @@ def nearest_code(model: TemplateModel, config: TemplateConfig, frozen: dict, cod
             total, _ = step_loss(model, config, frozen["template"], frozen["velocity"],
                                  F(backend.aligned_copy(code, np.float32)), points, targets, 1, weights)
             losses_of.append(float(total.array[0]))
-    return np.array(codes[int(np.argmin(losses_of))], np.float64)
+    return losses_of
