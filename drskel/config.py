@@ -284,6 +284,9 @@ def add_runtime_arguments(parser: argparse.ArgumentParser) -> None:
 
     parser.add_argument("--backend", choices=backend.BACKENDS, default="auto", help="Dr.Jit backend (auto: CUDA if present, else LLVM)")
     parser.add_argument("--threads", type=int, default=None, help="LLVM worker threads (default: all cores)")
+    parser.add_argument("--gemm", choices=backend.GEMMS, default="auto",
+                        help="who runs the networks' matrix products: Dr.Jit's dr.matmul (auto) or numpy's BLAS "
+                        "(blas: faster on one LLVM thread, slower on two; changes rounding)")
     parser.add_argument("--log-level", default="INFO", choices=("DEBUG", "INFO", "WARNING", "ERROR"))
 
 
@@ -292,7 +295,7 @@ def start(args: argparse.Namespace):
     from drskel.runtime import backend
 
     logging.basicConfig(level=args.log_level, format="%(levelname)s %(name)s: %(message)s")
-    return backend.init(args.backend, args.threads)
+    return backend.init(args.backend, args.threads, getattr(args, "gemm", "auto"))
 
 
 def overrides_from(args: argparse.Namespace, cls: type, prefix: str = "") -> dict:

@@ -154,7 +154,7 @@ def main() -> int:
     parser.add_argument("--torch-python", default=None, help="python of an environment with torch (omit: drskel only)")
     parser.add_argument("--check-grad", action="store_true", help="also cross-check gradients with PyTorch in float64")
     parser.add_argument("--warmup", type=int, default=3)
-    parser.add_argument("--gemm", nargs="+", default=["blas"], choices=("blas", "drjit"),
+    parser.add_argument("--gemm", nargs="+", default=["drjit", "blas"], choices=("blas", "drjit"),
                         help="who runs the core's GEMMs (drskel.nn.gemm); several: each, in the same run")
     parser.add_argument("--worker", nargs=3, type=int, metavar=("POINTS", "THREADS", "STEPS"), help=argparse.SUPPRESS)
     parser.add_argument("--worker-gemm", default="auto", help=argparse.SUPPRESS)

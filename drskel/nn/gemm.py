@@ -5,8 +5,8 @@ On the LLVM backend Dr.Jit's ``dr.matmul`` runs the step's shapes ((N x 64)(64 x
 brings runs them at the machine's sgemm rate. :func:`matmul` is a differentiable op whose forward and backward
 products call that BLAS on Dr.Jit's own host memory (zero-copy: numpy views of evaluated Dr.Jit arrays, the
 result written in place into a Dr.Jit array), while the elementwise work between GEMMs stays fused in Dr.Jit
-kernels. On CUDA it is ``dr.matmul``. Which one runs is the backend's choice (:mod:`drskel.runtime.backend`,
-``gemm``): the rule is BLAS on LLVM, Dr.Jit on CUDA, overridable for measurements.
+kernels. Which one runs is the backend's choice (:mod:`drskel.runtime.backend`, ``gemm``): ``dr.matmul`` unless
+``blas`` is asked for (LLVM only), see ``backend.init`` for the measurements behind the rule.
 
 Threads: BLAS itself runs on one thread, and drskel splits a product into blocks run by a small pool of Python
 threads (numpy releases the GIL): a tall product by rows, a weight gradient (a short, wide output with a long

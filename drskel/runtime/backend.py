@@ -260,9 +260,11 @@ def init(backend: str = "auto", threads: int | None = None, gemm: str = "auto") 
     threads : int, optional
         LLVM worker threads; default: all cores. The BLAS GEMMs run on as many (:mod:`drskel.nn.gemm`).
     gemm : {"auto", "blas", "drjit"}
-        The neural core's GEMMs (:mod:`drskel.nn.gemm`). ``auto``, the documented rule: numpy's BLAS on LLVM
-        (Dr.Jit 1.5's CPU GEMM runs the step's shapes at a fraction of the machine's sgemm rate), Dr.Jit's
-        own on CUDA. The choice changes rounding, not results beyond it.
+        Who runs the neural core's GEMMs (:mod:`drskel.nn.gemm`). ``auto`` is ``drjit`` (``dr.matmul``), the
+        documented rule from the measurements in docs/benchmarks.md: numpy's BLAS makes the SDF step 1.2x faster
+        on one LLVM thread but 1.2x slower on two (the second core stays busy in Dr.Jit's pool while BLAS runs),
+        and choosing by the thread count would break the rule that a seed gives the same weights at any thread
+        count. ``blas`` is for one-thread work (e.g. a batch worker); the choice changes rounding only.
     """
     global _CURRENT
     if backend not in BACKENDS:
@@ -283,7 +285,7 @@ def init(backend: str = "auto", threads: int | None = None, gemm: str = "auto") 
         raise ValueError(f"gemm: expected one of {', '.join(GEMMS)}, got {gemm!r}")
     if threads is not None:
         dr.set_thread_count(threads)
-    chosen = ("blas" if name == "llvm" else "drjit") if gemm == "auto" else gemm
+    chosen = "drjit" if gemm == "auto" else gemm
     if chosen == "blas":
         if name != "llvm":
             raise BackendError("gemm='blas' runs on host memory: it needs the LLVM backend; use gemm='drjit' on CUDA.")
