@@ -23,7 +23,6 @@ from __future__ import annotations
 import argparse
 import csv
 import os
-import platform
 import sys
 import tempfile
 import threading
@@ -175,16 +174,6 @@ def exponents(rows: list[dict]) -> dict:
     return out
 
 
-def cpu_model() -> str:
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or "unknown CPU"
-
-
 def report(rows: list[dict], slopes: dict, meta: dict) -> str:
     lines = ["# The skeleton stage's cost as it grows (`scripts/bench_scale.py`)", "",
              (f"{meta['cpu']}, {meta['cores']} cores, Dr.Jit {meta['threads']} threads; load average at the start "
@@ -226,6 +215,13 @@ def plot(path: Path, rows: list[dict], slopes: dict) -> None:
     figure.tight_layout()
     figure.savefig(path, dpi=110)
     plt.close(figure)
+
+
+def cpu_model() -> str:
+    """The CPU, as every benchmark names it (scripts/bench_gemm.py; scripts/ is on the path of a script)."""
+    from bench_gemm import cpu_model as describe
+
+    return describe()
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -35,7 +35,6 @@ import argparse
 import dataclasses
 import json
 import os
-import platform
 import sys
 import time
 from pathlib import Path
@@ -90,13 +89,10 @@ SIDE = {"squares": 0.5, "squares8": 0.5, "spot2": 0.6}
 
 
 def cpu_model() -> str:
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or "unknown"
+    """The CPU, as every benchmark names it (scripts/bench_gemm.py; scripts/ is on the path of a script)."""
+    from bench_gemm import cpu_model as describe
+
+    return describe()
 
 
 def run_case(case: str, overrides: dict, out: Path, threads: int) -> dict:
