@@ -155,7 +155,8 @@ def write_outputs(out: Path, runs: Mapping[str, TemplateResult], shapes: Sequenc
                   figures: bool = True, resolution: int = 256, summaries: Mapping[str, dict] | None = None) -> dict:
     """Write every output of a run (one or several fits of the same shapes) atomically into ``out``
     (``summaries``: the runs' metrics when already measured, else :func:`run_metrics`)."""
-    from drskel.viz.figures2d import contact_sheet, write_srgb_png
+    from drskel.io.images import write_png
+    from drskel.viz.figures2d import contact_sheet
 
     summary = {"shapes": [s.name for s in shapes], "runs": {}, **(extra or {})}
     with atomic_folder(out) as work:
@@ -165,7 +166,7 @@ def write_outputs(out: Path, runs: Mapping[str, TemplateResult], shapes: Sequenc
             if figures and result.dim == 2:
                 for index, shape in enumerate(shapes):
                     image = deformed_grid_image(result, index, shape, size=min(resolution, 256))
-                    write_srgb_png(work / name / f"warp_grid_{index}.png", image)
+                    write_png(work / name / f"warp_grid_{index}.png", image)
         if figures and all(r.dim == 2 for r in runs.values()):
             contact_sheet(work / "figure1.png", decoding_tiles(runs, shapes, resolution=min(resolution, 128)),
                           columns=len(TIMES), tile=128)
