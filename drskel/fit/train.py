@@ -24,13 +24,13 @@ from drskel.fields.neural import (
 )
 from drskel.fit import losses, pretrained
 from drskel.io.clouds import Normalization, PointCloud
-from drskel.nn.loop import Checkpoint, run_adam
+from drskel.nn.loop import Checkpoint, columns_of, run_adam
 from drskel.nn.schedules import cosine_lr
 from drskel.runtime import backend
 
 log = logging.getLogger(__name__)
 
-COLUMNS = ("step", "lr", *losses.TERMS, "total")
+COLUMNS = columns_of(losses.TERMS)
 
 
 def spec_of(config: FitConfig, dim: int) -> FieldSpec:

@@ -26,7 +26,8 @@ log = logging.getLogger(__name__)
 RGBA = ("R", "G", "B", "A")
 
 
-def _checked_suffix(path, suffix: str) -> Path:
+def checked_suffix(path, suffix: str) -> Path:
+    """``path`` as a Path after checking it ends in ``suffix`` (e.g. ``.png``, any case)."""
     path = Path(path)
     if path.suffix.lower() != suffix:
         raise InputError(f"path: expected a {suffix} file name, got {path}")
@@ -56,7 +57,7 @@ def write_png(path, image) -> Path:
     """Write an (H, W), (H, W, 3) or (H, W, 4) image as a PNG, atomically (see :func:`to_srgb8`)."""
     from PIL import Image
 
-    path = _checked_suffix(path, ".png")
+    path = checked_suffix(path, ".png")
     shape = np.shape(image)
     if not (len(shape) == 2 or (len(shape) == 3 and shape[2] in (3, 4))):
         raise InputError(f"image: expected an (H, W), (H, W, 3) or (H, W, 4) array, got shape {shape}")
@@ -90,7 +91,7 @@ def write_exr(path, channels: Mapping[str, np.ndarray], header: Mapping | None =
     """
     import OpenEXR
 
-    path = _checked_suffix(path, ".exr")
+    path = checked_suffix(path, ".exr")
     arrays = {name: np.ascontiguousarray(values, dtype=np.float32) for name, values in channels.items()}
     shapes = {array.shape for array in arrays.values()}
     if not arrays or len(shapes) != 1 or len(next(iter(shapes))) != 2:
@@ -104,7 +105,7 @@ def write_exr(path, channels: Mapping[str, np.ndarray], header: Mapping | None =
 
 def save_figure(path, figure, dpi: int = 100) -> Path:
     """Write a matplotlib ``figure`` as a PNG, atomically."""
-    path = _checked_suffix(path, ".png")
+    path = checked_suffix(path, ".png")
     with atomic_write(path, "wb") as handle:
         figure.savefig(handle, format="png", dpi=dpi)
     log.info("wrote %s", path)

@@ -44,13 +44,14 @@ _POOL: concurrent.futures.ThreadPoolExecutor | None = None
 _POOL_LOCK = threading.Lock()
 
 
-def _pool(threads: int) -> concurrent.futures.ThreadPoolExecutor:
+def _pool(workers: int) -> concurrent.futures.ThreadPoolExecutor:
+    """The helper threads of the products (``workers`` = the backend's threads - 1; rebuilt only when that changes)."""
     global _POOL
     with _POOL_LOCK:
-        if _POOL is None or _POOL._max_workers != threads:
+        if _POOL is None or _POOL._max_workers != workers:
             if _POOL is not None:
                 _POOL.shutdown(wait=True)
-            _POOL = concurrent.futures.ThreadPoolExecutor(max_workers=threads, thread_name_prefix="drskel-gemm")
+            _POOL = concurrent.futures.ThreadPoolExecutor(max_workers=workers, thread_name_prefix="drskel-gemm")
         return _POOL
 
 
@@ -71,7 +72,8 @@ def _run(tasks, threads: int) -> None:
                 return
             task()
 
-    futures = [_pool(helpers).submit(work) for _ in range(helpers)]
+    pool = _pool(threads - 1)
+    futures = [pool.submit(work) for _ in range(helpers)]
     work()
     for future in futures:
         future.result()

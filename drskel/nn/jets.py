@@ -250,7 +250,7 @@ def axis_tensor(count: int, dim: int, axis: int, like):
     """The constant (count, dim) tensor of unit vectors along ``axis`` (cached per shape and type)."""
     key = (count, dim, axis, type(like), backend.current().name)
     if key not in _AXES:
-        values = np.zeros((count, dim), np.float64 if "64" in type(like).__name__ else np.float32)
+        values = np.zeros((count, dim), np.float64 if dr.type_v(like) == dr.VarType.Float64 else np.float32)
         values[:, axis] = 1.0
         _AXES[key] = type(like)(backend.aligned_copy(values, values.dtype))
     return _AXES[key]

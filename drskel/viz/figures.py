@@ -24,7 +24,7 @@ from typing import Sequence
 import numpy as np
 
 from drskel.errors import InputError
-from drskel.io.images import linear_to_srgb, save_figure
+from drskel.io.images import checked_suffix, linear_to_srgb, save_figure
 from drskel.runtime import backend
 from drskel.viz import render
 from drskel.viz.slices import GRAD_NORM_RANGE, import_pyplot
@@ -62,9 +62,7 @@ def plot_losses(path: str | Path, history: np.ndarray) -> Path:
     """
     from drskel.fit.train import COLUMNS
 
-    path = Path(path)
-    if path.suffix.lower() != ".png":
-        raise InputError(f"path: expected a .png file name, got {path}")
+    path = checked_suffix(path, ".png")  # before any work
     history = np.asarray(history, np.float64)
     if history.ndim != 2 or history.shape[1] != len(COLUMNS) or len(history) == 0:
         raise InputError(
@@ -332,9 +330,7 @@ def comparison_sheet(
     pathlib.Path
         The file written.
     """
-    path = Path(path)
-    if path.suffix.lower() != ".png":
-        raise InputError(f"path: expected a .png file name, got {path}")
+    path = checked_suffix(path, ".png")  # before any work
     images = (input_image, surface_image, skeleton_image, slice_image)
     for title, image in zip(SHEET_TITLES, images):
         shape = np.shape(image)
