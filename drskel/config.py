@@ -269,7 +269,8 @@ def add_arguments(parser: argparse.ArgumentParser, cls: type, group: str | None 
         kind = hints[field.name]
         if typing.get_origin(kind) in (typing.Union, types.UnionType):  # "float | None": parse the float
             kind = next(arg for arg in typing.get_args(kind) if arg is not type(None))
-        help_text = f"{field.metadata['help']} (default: {field.default})"
+        # argparse %-formats help texts: a literal % (a percentage in a field's doc) must be doubled.
+        help_text = f"{field.metadata['help']} (default: {field.default})".replace("%", "%%")
         if kind is bool:
             target.add_argument(flag, dest=dest, action=argparse.BooleanOptionalAction, default=None, help=help_text)
         else:

@@ -44,6 +44,7 @@ from drskel.io.outlines import (
     IMAGE_EXTENSIONS,
     PIXEL_FRAME,
     Outline,
+    field_outline,
     image_outline,
     load_image,
     outline_cloud,
@@ -301,6 +302,24 @@ def pipeline(
         if folder is not None:
             folder.discard()
         raise
+
+
+def write_field_skeleton(out: Path, field, skeleton: Skeleton, source: str) -> dict:
+    """The skeleton files of a fitted field's skeleton in ``out``, in input units; returns ``skeleton.json``'s summary.
+
+    What ``python -m drskel.skeleton`` and ``drskel.batch --task skeleton`` write: :func:`write_skeleton`, and for a
+    2D field ``skeleton.svg`` and the graph, drawn over the field's zero level set
+    (:func:`drskel.io.outlines.field_outline`; the input's outline is not stored with the field).
+    """
+    norm = field.normalization
+    summary = write_skeleton(out, skeleton, norm)
+    if field.dim == 2:
+        outline = field_outline(field, source=source)
+        outline = Outline(tuple(norm.from_unit(contour) for contour in outline.contours), source=outline.source)
+        mesh = SkeletalMesh(norm.from_unit(skeleton.mesh.vertices), norm.length_from_unit(skeleton.mesh.radii),
+                            skeleton.mesh.edges, skeleton.mesh.triangles)
+        write_planar_skeleton(Path(out), mesh, summary, outline)
+    return summary
 
 
 def input_digest(cloud: PointCloud) -> str:

@@ -285,3 +285,89 @@ def test_index_loads_in_a_headless_browser_with_every_image_and_sorts(local_run,
     names = re.findall(r'<tr class="\w+"><td data-value="([^"]+)"', dom)
     assert names == ["torus_1", "torus_0", "ring", "broken"]  # sorted by the address' #sort=-name
     assert 'class="desc"' in dom
+
+
+# ----------------------------------------------------------------------------- --task skeleton and --task morph
+
+TINY_MORPH = {"width": 32, "depth": 2, "velocity_width": 16, "velocity_depth": 2, "batch": 256, "batch_ends": 64,
+              "batch_surface": 64, "pretrain_steps": 20, "steps": 20}
+
+
+def test_skeleton_task_reskeletonises_a_fit_batch_with_other_options(local_run, tmp_path):
+    _, fitted, _ = local_run
+    out = tmp_path / "skel"
+    result = batch.run_batch([fitted], out, task="skeleton", skeleton={**TINY_SKELETON, "samples": 400},
+                             workers=2, dashboard=None, progress=None)
+    # Every field.npz of the fit batch, named after its shape's folder (the failed shape has none).
+    assert {s.name: s.status for s in result.shapes} == {"ring": "done", "torus_0": "done", "torus_1": "done"}
+    rows = read_rows(out / "batch.csv")
+    for name in ("ring", "torus_0", "torus_1"):
+        summary = json.loads((out / name / "skeleton.json").read_text())
+        assert summary["counts"]["samples"] <= 400 and int(rows[name]["balls"]) > 0, name
+        config = json.loads((out / name / "config.json").read_text())
+        assert config["skeleton"]["samples"] == 400 and config["batch"]["task"] == "skeleton"
+        assert rows[name]["task"] == "skeleton" and float(rows[name]["skeleton_s"]) > 0
+    assert (out / "ring" / "skeleton.svg").is_file()  # a 2D field: the planar outputs too
+    again = batch.run_batch([fitted], out, task="skeleton", skeleton={**TINY_SKELETON, "samples": 400},
+                            workers=1, dashboard=None, progress=None)
+    assert {s.status for s in again.shapes} == {"skipped"}
+    with pytest.raises(InputError, match="--steps: not used by --task skeleton"):
+        batch.run_batch([fitted], out, task="skeleton", fit={"steps": 3}, progress=None)
+
+
+def test_morph_pairs_chain_first_and_csv(tmp_path):
+    specs = batch.expand_inputs(["disk0", "ellipse", "square"], task="morph")
+    assert [s.name for s in batch.morph_pairs(specs)] == ["disk0-to-ellipse", "ellipse-to-square"]
+    assert [s.name for s in batch.morph_pairs(specs, "first")] == ["disk0-to-ellipse", "disk0-to-square"]
+    save_point_cloud(tmp_path / "a.xyz", torus_cloud(0.7, 0.2, count=200, seed=0))
+    (tmp_path / "pairs.csv").write_text("source,target\na.xyz,disk0\ndisk0,ellipse\ndisk0,ellipse\n")
+    pairs = batch.morph_pairs([], tmp_path / "pairs.csv")
+    assert [s.name for s in pairs] == ["a-to-disk0", "disk0-to-ellipse", "disk0-to-ellipse_2"]
+    assert pairs[0].inputs == ((tmp_path / "a.xyz").resolve(), Path("disk0"))
+    (tmp_path / "bad.csv").write_text("a.xyz,missing.ply\n")
+    with pytest.raises(InputError, match="row 1: missing.ply: no such file"):
+        batch.morph_pairs([], tmp_path / "bad.csv")
+    with pytest.raises(InputError, match="at least two shapes"):
+        batch.morph_pairs(specs[:1])
+    with pytest.raises(InputError, match="--pairs: expected chain, first or a .csv"):
+        batch.morph_pairs(specs, "zigzag")
+    # The key follows both inputs.
+    a, b = batch.morph_pairs(specs, "first")
+    assert batch.input_digest(a) != batch.input_digest(b)
+
+
+def test_morph_task_runs_each_pair_and_reports_its_drift(tmp_path):
+    out = tmp_path / "morphs"
+    result = batch.run_batch(["disk0", "ellipse", "square"], out, task="morph", morph=TINY_MORPH, frames=3,
+                             workers=2, dashboard=None, progress=None)
+    assert {s.name: s.status for s in result.shapes} == {"disk0-to-ellipse": "done", "ellipse-to-square": "done"}
+    rows = read_rows(out / "batch.csv")
+    for name in rows:
+        folder = out / name
+        for output in ("morph.npz", "morph.json", "volume.csv", "frames.png", "config.json", "log.txt"):
+            assert (folder / output).is_file(), (name, output)
+        config = json.loads((folder / "config.json").read_text())
+        assert config["morph"]["steps"] == 20 and config["batch"]["target"] is not None
+        assert rows[name]["task"] == "morph" and float(rows[name]["drift"]) >= 0 and rows[name]["dim"] == "2"
+    assert "frames.png" in (out / "index.html").read_text()
+    again = batch.run_batch(["disk0", "ellipse", "square"], out, task="morph", morph=TINY_MORPH, frames=3,
+                            workers=1, dashboard=None, progress=None)
+    assert {s.status for s in again.shapes} == {"skipped"}
+    with pytest.raises(InputError, match="--skeleton-samples: not used by --task morph"):
+        batch.run_batch(["disk0", "ellipse"], out, task="morph", skeleton={"samples": 10}, progress=None)
+    with pytest.raises(InputError, match="morph options"):
+        batch.run_batch(["disk0", "ellipse"], out, task="morph", morph={"stepz": 10}, progress=None)
+
+
+def test_morph_task_command_line(tmp_path):
+    pairs = tmp_path / "pairs.csv"
+    pairs.write_text("disk0,ellipse\n")
+    flags = [f"--morph-{k.replace('_', '-')}={v}" for k, v in TINY_MORPH.items()]
+    done = subprocess.run(batch_command("--task", "morph", "--pairs", str(pairs), "--frames", "2", "--out",
+                                        str(tmp_path / "out"), "--workers", "1", "--dashboard", "", *flags),
+                          env=child_env(), capture_output=True, text=True, timeout=600)
+    assert done.returncode == 0, done.stderr
+    assert "1 shapes" in done.stdout and (tmp_path / "out" / "disk0-to-ellipse" / "morph.npz").is_file()
+    missing = subprocess.run(batch_command("--task", "morph", "--out", str(tmp_path / "o2")), env=child_env(),
+                             capture_output=True, text=True, timeout=120)
+    assert missing.returncode == 2 and "at least one INPUT" in missing.stderr

@@ -86,3 +86,15 @@ def test_a_bug_is_a_traceback_and_exit_1(tmp_path):
     result = subprocess.run([sys.executable, "-c", program], cwd=tmp_path, capture_output=True, text=True, timeout=300)
     assert result.returncode == 1 and "Traceback" in result.stderr and "a plain ValueError is a bug" in result.stderr
     assert not (tmp_path / "never").exists()
+
+
+@pytest.mark.parametrize("module", ["drskel.fit", "drskel.skeleton", "drskel.glyphs", "drskel.morph",
+                                    "drskel.template", "drskel.batch"])
+def test_every_command_prints_its_help(module):
+    """--help formats every option's help (a literal % in a config field's doc once broke it)."""
+    import subprocess
+    import sys
+
+    done = subprocess.run([sys.executable, "-m", module, "--help"], capture_output=True, text=True, timeout=120)
+    assert done.returncode == 0, done.stderr
+    assert "usage:" in done.stdout

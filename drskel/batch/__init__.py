@@ -53,29 +53,44 @@ from drskel.errors import InputError
 
 log = logging.getLogger(__name__)
 
-#: What a batch can do to each shape. ``fit``: what ``python -m drskel.fit`` does (fit, skeleton, figures).
-TASKS = ("fit",)
+#: What a batch can do to each input. ``fit``: what ``python -m drskel.fit`` does (fit, skeleton, figures);
+#: ``skeleton``: what ``python -m drskel.skeleton`` does to a fitted ``field.npz`` (e.g. every field of an earlier
+#: fit batch, with other skeleton options); ``morph``: what ``python -m drskel.morph`` does to a pair of shapes
+#: (the inputs paired by :func:`morph_pairs`).
+TASKS = ("fit", "skeleton", "morph")
+#: How ``--task morph`` pairs its inputs: ``chain`` morphs each into the next, ``first`` the first into each
+#: other one; a ``.csv`` file of ``source,target`` rows lists the pairs instead.
+PAIRINGS = ("chain", "first")
 DONE, SKIPPED, FAILED = "done", "skipped", "failed"
 #: Marks a shape's folder while it is being written (``DIR/.<name>.partial-<random>``).
 PARTIAL = ".partial-"
 ERRORS = "errors"
 CSV_COLUMNS = (
-    "name", "status", "message", "input", "dim", "preset", "points", "samples", "candidates", "balls", "edges",
+    "name", "status", "message", "task", "input", "target", "dim", "preset", "points", "samples", "candidates", "balls", "edges",
     "triangles", "uncovered_samples", "b0", "b1", "selection", "gap", "loss", "surface_loss", "fit_s",
-    "skeleton_s", "figures_s", "wall_s", "worker", "key",
+    "skeleton_s", "figures_s", "wall_s", "drift", "particles", "topology_changes", "worker", "key",
 )
 #: The figures ``index.html`` shows per shape, the first ones found (2D: overlay and SVG; 3D: the sheet).
-FIGURES = ("sheet.png", "overlay.png", "skeleton.svg", "renders/skeleton.png", "losses.png")
+FIGURES = ("sheet.png", "overlay.png", "skeleton.svg", "renders/skeleton.png", "frames.png", "film.png",
+           "volume.png", "trajectories.png", "losses.png")
 MAX_FIGURES = 4
 
 _PROCESS_LOCK = threading.Lock()
 
 
-def _supported_extensions() -> tuple[str, ...]:
+def _supported_extensions(task: str = "fit") -> tuple[str, ...]:
+    if task == "skeleton":
+        return (".npz",)  # fitted fields
     from drskel.io.clouds import CLOUD_EXTENSIONS, MESH_EXTENSIONS
     from drskel.io.outlines import IMAGE_EXTENSIONS
 
     return tuple(dict.fromkeys(CLOUD_EXTENSIONS + MESH_EXTENSIONS + IMAGE_EXTENSIONS))
+
+
+def _builtin_shapes() -> tuple[str, ...]:
+    from drskel.morph.shapes import BUILTIN
+
+    return tuple(BUILTIN)
 
 
 # ----------------------------------------------------------------------------- inputs
@@ -83,24 +98,36 @@ def _supported_extensions() -> tuple[str, ...]:
 
 @dataclasses.dataclass(frozen=True)
 class ShapeSpec:
-    """One input of a batch: its file and the name of its output folder ``DIR/<name>``."""
+    """One task of a batch: its input file (a ``--task morph`` pair: source and target) and the name of its
+    output folder ``DIR/<name>``. A morph's shapes may be built-in names (:data:`drskel.morph.shapes.BUILTIN`)."""
 
     name: str
     path: Path
+    target: Path | None = None
+
+    @property
+    def inputs(self) -> tuple[Path, ...]:
+        return (self.path,) if self.target is None else (self.path, self.target)
 
 
-def expand_inputs(inputs: Sequence[str | os.PathLike]) -> list[ShapeSpec]:
+def expand_inputs(inputs: Sequence[str | os.PathLike], task: str = "fit") -> list[ShapeSpec]:
     """The shapes of ``inputs``: files (taken as given), folders (every file with a supported extension in
     them, recursively, hidden ones left out) and glob patterns (``**`` recursive).
 
     A shape is named after its file's stem; a file found in a folder by its path below that folder
     (``a/b.ply`` -> ``a__b``). Names that would still collide get the file's extension
-    (``b_ply``), and then a number. Raises :class:`InputError` for a path or pattern that matches nothing.
+    (``b_ply``), and then a number. ``task="skeleton"`` takes fitted fields (``.npz``), a ``field.npz`` named after
+    its folder (a fit batch's ``DIR`` gives its shapes' names); ``task="morph"`` also takes built-in shape names.
+    Raises :class:`InputError` for a path or pattern that matches nothing.
     """
-    extensions = _supported_extensions()
+    extensions = _supported_extensions(task)
+    builtins = _builtin_shapes() if task == "morph" else ()
     found: list[tuple[str, Path]] = []
     for item in inputs:
         text = os.fspath(item)
+        if text in builtins and not Path(text).exists():
+            found.append((text, Path(text)))
+            continue
         if Path(text).exists():
             matches = [Path(text)]
         elif glob.has_magic(text):
@@ -116,7 +143,10 @@ def expand_inputs(inputs: Sequence[str | os.PathLike]) -> list[ShapeSpec]:
                 found += [("__".join(p.relative_to(match).with_suffix("").parts), p) for p in files]
             else:
                 found.append((match.stem, match))
-    unique = list(dict.fromkeys((name, path.resolve()) for name, path in found))
+    if task == "skeleton":  # DIR/<shape>/field.npz -> <shape>
+        found = [(path.parent.name if path.name == "field.npz" and path.parent.name else name, path)
+                 for name, path in found]
+    unique = list(dict.fromkeys((name, path.resolve() if path.exists() else path) for name, path in found))
     counts: dict[str, int] = {}
     for name, _ in unique:
         counts[name] = counts.get(name, 0) + 1
@@ -130,6 +160,69 @@ def expand_inputs(inputs: Sequence[str | os.PathLike]) -> list[ShapeSpec]:
         taken.add(name)
         specs.append(ShapeSpec(name, path))
     return specs
+
+
+def _unique_names(specs: list[ShapeSpec]) -> list[ShapeSpec]:
+    taken, unique = set(), []
+    for spec in specs:
+        name, k = spec.name, 2
+        while name in taken:
+            name, k = f"{spec.name}_{k}", k + 1
+        taken.add(name)
+        unique.append(dataclasses.replace(spec, name=name))
+    return unique
+
+
+def morph_pairs(specs: Sequence[ShapeSpec], pairing: str | os.PathLike = "chain") -> list[ShapeSpec]:
+    """The morphs of a ``--task morph`` batch, named ``<source>-to-<target>``.
+
+    ``pairing``: ``chain`` (each input into the next: a sequence of shapes), ``first`` (the first input into each
+    other one), or a ``.csv`` file whose rows are ``source,target`` (files relative to the CSV's folder, or
+    built-in shape names; a header row ``source,target`` is allowed), in which case ``specs`` is not used.
+    """
+    text = os.fspath(pairing)
+    if text == "chain":
+        pairs = list(zip(specs, specs[1:]))
+    elif text == "first":
+        pairs = [(specs[0], other) for other in specs[1:]] if specs else []
+    elif text.lower().endswith(".csv"):
+        path = Path(text)
+        try:
+            rows = [row for row in csv.reader(path.read_text().splitlines()) if row and any(c.strip() for c in row)]
+        except OSError as error:
+            raise InputError(f"--pairs {text}: cannot read it ({error.strerror or error})") from None
+        if rows and [c.strip().lower() for c in rows[0][:2]] == ["source", "target"]:
+            rows = rows[1:]
+        pairs = []
+        for number, row in enumerate(rows, 1):
+            if len(row) < 2:
+                raise InputError(f"--pairs {text}: row {number} has {len(row)} column(s); expected source,target")
+            ends = []
+            for item in (row[0].strip(), row[1].strip()):
+                candidate = Path(item) if Path(item).is_absolute() else path.parent / item
+                if candidate.exists():
+                    ends.append(ShapeSpec(candidate.stem, candidate.resolve()))
+                elif item in _builtin_shapes():
+                    ends.append(ShapeSpec(item, Path(item)))
+                else:
+                    raise InputError(f"--pairs {text}: row {number}: {item}: no such file (relative to "
+                                     f"{path.parent}), and not a built-in shape")
+            pairs.append(tuple(ends))
+    else:
+        raise InputError(f"--pairs: expected {', '.join(PAIRINGS)} or a .csv file of source,target rows, got {text!r}")
+    if not pairs:
+        raise InputError("--task morph: needs at least two shapes, a source and a target "
+                         f"(got {len(specs)} input{'s' if len(specs) != 1 else ''})")
+    return _unique_names([ShapeSpec(f"{a.name}-to-{b.name}", a.path, b.path) for a, b in pairs])
+
+
+def input_digest(spec: ShapeSpec) -> str:
+    """SHA-256 of a task's input: a file's bytes (:func:`file_digest`); a morph's two inputs together (a built-in
+    shape: its name). Raises OSError for a file that cannot be read."""
+    if spec.target is None:
+        return file_digest(spec.path)
+    parts = [f"builtin:{p}" if not p.exists() and str(p) in _builtin_shapes() else file_digest(p) for p in spec.inputs]
+    return hashlib.sha256("\n".join(parts).encode()).hexdigest()
 
 
 def file_digest(path: str | os.PathLike) -> str:
@@ -157,11 +250,16 @@ class Request:
         (:func:`drskel.config.default_preset`).
     fit, skeleton : dict
         :class:`~drskel.config.FitConfig` and :class:`~drskel.config.SkeletonConfig` field overrides
-        over that preset (what ``drskel.fit``'s options set).
+        over that preset (what ``drskel.fit``'s options set; ``skeleton`` also of ``--task skeleton``).
+    morph : dict
+        :class:`~drskel.morph.config.MorphConfig` field overrides (``--task morph``).
+    frames : int
+        ``--task morph``: frames from t = 0 to 1.
     outline : OutlineConfig
         How 2D images become outlines.
     fit_only, slices, render : bool
-        As ``drskel.fit``'s ``--fit-only``, ``--no-slices``, ``--no-render``.
+        As ``drskel.fit``'s ``--fit-only``, ``--no-slices``, ``--no-render`` (``render``: also a 3D morph's film
+        strip).
     backend : str
         Dr.Jit backend each task initialises (``llvm``, ``cuda`` or ``auto``).
     threads : int
@@ -178,6 +276,8 @@ class Request:
     render: bool = True
     backend: str = "llvm"
     threads: int = 1
+    morph: dict = dataclasses.field(default_factory=dict)
+    frames: int = 11
 
     def check(self) -> None:
         """Raise :class:`InputError` now for settings that would fail on every shape."""
@@ -185,8 +285,28 @@ class Request:
             raise InputError(f"task: expected one of {', '.join(TASKS)}, got {self.task!r}")
         if not isinstance(self.threads, int) or self.threads < 1:
             raise InputError(f"threads: expected a positive integer, got {self.threads!r}")
+        applies = {"fit": "fit", "skeleton": "fit or skeleton", "morph": "morph"}
+        for group, tasks in applies.items():
+            if getattr(self, group) and self.task not in tasks.split(" or "):
+                prefix = "--" if group == "fit" else f"--{group}-"
+                options = ", ".join(prefix + name.replace("_", "-") for name in getattr(self, group))
+                raise InputError(f"{options}: not used by --task {self.task} (they apply to --task {tasks})")
+        if self.task == "morph":
+            self.morph_config()
+            if not isinstance(self.frames, int) or self.frames < 2:
+                raise InputError(f"frames: expected an integer of at least 2, got {self.frames!r}")
+            return
         for dim in (2, 3):
             self.configs(dim)
+
+    def morph_config(self):
+        """The :class:`~drskel.morph.config.MorphConfig` of ``--task morph``."""
+        from drskel.morph.config import MorphConfig
+
+        try:
+            return MorphConfig(**self.morph)
+        except TypeError as error:
+            raise InputError(f"morph options: {error}") from None
 
     def configs(self, dim: int):
         """``(preset name, FitConfig, SkeletonConfig)`` of a shape of dimension ``dim``."""
@@ -194,7 +314,12 @@ class Request:
 
     def resolved(self, dim: int) -> dict:
         """Everything that decides a shape's outputs but its input file: the resolved configuration."""
+        if self.task == "morph":
+            return {"task": self.task, "dim": dim, "morph": to_dict(self.morph_config()), "frames": self.frames,
+                    "render": self.render}
         name, fit, skeleton = self.configs(dim)
+        if self.task == "skeleton":
+            return {"task": self.task, "dim": dim, "preset": name, "skeleton": to_dict(skeleton)}
         return {"task": self.task, "dim": dim, "preset": name, "fit": to_dict(fit),
                 "skeleton": None if self.fit_only else to_dict(skeleton),
                 "outline": to_dict(self.outline) if dim == 2 else None,
@@ -387,36 +512,90 @@ def _replace_folder(partial: Path, final: Path) -> None:
         shutil.rmtree(old, ignore_errors=True)
 
 
-def run_shape(path: str, name: str, request: Request, out_dir: str) -> ShapeResult:
-    """One shape, on a Dask worker: its outputs written into ``out_dir/<name>`` (atomically, as a folder).
+@dataclasses.dataclass(frozen=True)
+class _Done:
+    """What a task wrote into its partial folder (its ``config.json`` included)."""
+
+    dim: int
+    points: int | None
+    timings: dict
+    preset: str | None = None
+
+
+def _fit_task(path: str, request: Request, partial: Path) -> _Done:
+    """``python -m drskel.fit``'s work on one input."""
+    from drskel.pipeline import load_input, pipeline
+
+    loading = FitConfig(**request.fit)  # mesh_samples and seed are the same in every preset
+    shape = load_input(path, request.outline, loading.mesh_samples, loading.seed)
+    dim = shape.cloud.dim
+    chosen, fit_config, skeleton_config = request.configs(dim)
+    result = pipeline(shape, fit_config, skeleton_config, partial, fit_only=request.fit_only,
+                      slices=request.slices, render=request.render, outline_config=request.outline)
+    if result.fit.checkpoint is not None:
+        raise RuntimeError("the fit was interrupted")
+    return _Done(dim, len(shape.cloud), dict(result.timings), chosen)
+
+
+def _skeleton_task(path: str, request: Request, partial: Path) -> _Done:
+    """``python -m drskel.skeleton``'s work on one fitted field."""
+    from drskel.config import write_config
+    from drskel.fields.neural import load_field
+    from drskel.pipeline import write_field_skeleton
+    from drskel.skeleton.extract import extract_skeleton
+
+    field = load_field(path)
+    chosen, _, config = request.configs(field.dim)
+    skeleton = extract_skeleton(field, config)
+    partial.mkdir(parents=True)
+    write_field_skeleton(partial, field, skeleton, path)
+    write_config(partial / "config.json", skeleton=config, field=str(path), preset=chosen)
+    return _Done(field.dim, None, dict(skeleton.timings), chosen)
+
+
+def _morph_task(path: str, target: str, request: Request, partial: Path) -> _Done:
+    """``python -m drskel.morph``'s work on one pair (``morph()`` writes its folder atomically: ``partial``)."""
+    from drskel.config import write_config
+    from drskel.morph.api import morph
+
+    config = request.morph_config()
+    result = morph(path, target, partial, config, request.frames, render=request.render)
+    if result.checkpoint is not None:
+        raise RuntimeError("the morph was interrupted")
+    write_config(partial / "config.json", morph=config, source=path, target=target, frames=request.frames)
+    seconds = {"fit": result.fit.pretrain_seconds + result.fit.seconds}
+    return _Done(result.morph.dim, None, seconds)
+
+
+def run_shape(path: str, name: str, request: Request, out_dir: str, target: str | None = None) -> ShapeResult:
+    """One task of a batch, on a Dask worker: its outputs written into ``out_dir/<name>`` (atomically, as a
+    folder). ``target``: a morph's second shape.
 
     Never raises for a shape's own failure: returns a ``failed`` :class:`ShapeResult` with the message.
     """
     from drskel.io.atomic import write_json
-    from drskel.pipeline import load_input, pipeline
 
     tic = time.perf_counter()
     out = Path(out_dir)
     partial = out / f".{name}{PARTIAL}{uuid.uuid4().hex[:8]}"
+    spec = ShapeSpec(name, Path(path), None if target is None else Path(target))
     with _captured_logs() as logs:
         try:
             with worker_backend(request.backend, request.threads) as active:
-                digest = file_digest(path)
-                loading = FitConfig(**request.fit)  # mesh_samples and seed are the same in every preset
-                shape = load_input(path, request.outline, loading.mesh_samples, loading.seed)
-                dim = shape.cloud.dim
-                chosen, fit_config, skeleton_config = request.configs(dim)
-                result = pipeline(shape, fit_config, skeleton_config, partial, fit_only=request.fit_only,
-                                  slices=request.slices, render=request.render, outline_config=request.outline)
-                if result.fit.checkpoint is not None:
-                    raise RuntimeError("the fit was interrupted")
-                timings = dict(result.timings)
+                digest = input_digest(spec)
+                if request.task == "morph":
+                    done = _morph_task(path, target, request, partial)
+                elif request.task == "skeleton":
+                    done = _skeleton_task(path, request, partial)
+                else:
+                    done = _fit_task(path, request, partial)
                 config = read_config(partial / "config.json")
                 config["batch"] = {
-                    "key": request.key(digest, dim), "input": str(path), "input_sha256": digest, "dim": dim,
-                    "preset": chosen, "task": request.task, "points": len(shape.cloud), "timings_s": timings,
-                    "wall_s": time.perf_counter() - tic, "worker": f"{socket.gethostname()}:{os.getpid()}",
-                    "backend": active.name, "threads": active.threads, "finished": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
+                    "key": request.key(digest, done.dim), "input": str(path), "target": target,
+                    "input_sha256": digest, "dim": done.dim, "preset": done.preset, "task": request.task,
+                    "points": done.points, "timings_s": done.timings, "wall_s": time.perf_counter() - tic,
+                    "worker": f"{socket.gethostname()}:{os.getpid()}", "backend": active.name,
+                    "threads": active.threads, "finished": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
                 }
                 write_json(partial / "config.json", config)
                 (partial / "log.txt").write_text(logs.stream.getvalue())
@@ -443,14 +622,15 @@ def _last_losses(path: Path) -> dict:
 
 
 def shape_row(folder: Path) -> dict:
-    """The ``batch.csv`` row of a complete shape folder (its config.json, skeleton.json and losses.csv)."""
+    """The ``batch.csv`` row of a complete shape folder (its config.json, skeleton.json or morph.json, and
+    losses.csv)."""
     config = read_config(folder / "config.json")
     batch = config.get("batch", {})
     timings = batch.get("timings_s", {})
     fit_s = timings.get("fit", 0.0)
     figures_s = sum(timings.get(k, 0.0) for k in ("slices", "render", "planar_figures"))
-    row = {"name": folder.name, "status": DONE, "input": batch.get("input", config.get("input")),
-           "dim": batch.get("dim"), "preset": batch.get("preset"), "points": batch.get("points"),
+    row = {"name": folder.name, "status": DONE, "task": batch.get("task"),
+           "input": batch.get("input", config.get("input")), "target": batch.get("target"), "dim": batch.get("dim"), "preset": batch.get("preset"), "points": batch.get("points"),
            "fit_s": fit_s, "skeleton_s": sum(timings.values()) - fit_s - figures_s - timings.get("input", 0.0),
            "figures_s": figures_s, "wall_s": batch.get("wall_s"), "worker": batch.get("worker"),
            "key": batch.get("key", "")[:16]}
@@ -465,6 +645,14 @@ def shape_row(folder: Path) -> dict:
         row.update(summary.get("betti", {}))
         row["selection"] = summary.get("selection", {}).get("status")
         row["gap"] = summary.get("selection", {}).get("gap")
+    morph_path = folder / "morph.json"
+    if morph_path.exists():
+        summary = json.loads(morph_path.read_text())
+        row["drift"] = summary.get("volume_drift")
+        row["particles"] = summary.get("particles", {}).get("mean_distance")
+        row["topology_changes"] = len(summary.get("topology_changes", []))
+        row["figures_s"] = summary.get("seconds", {}).get("outputs")
+        row["skeleton_s"] = None
     return row
 
 
@@ -501,8 +689,8 @@ def figures_of(folder: Path) -> list[str]:
     return found[:MAX_FIGURES]
 
 
-INDEX_COLUMNS = ("name", "status", "dim", "b0", "b1", "balls", "candidates", "uncovered_samples", "loss", "fit_s",
-                 "skeleton_s", "wall_s", "message")
+INDEX_COLUMNS = ("name", "status", "task", "dim", "b0", "b1", "balls", "candidates", "uncovered_samples", "loss",
+                 "drift", "fit_s", "skeleton_s", "wall_s", "message")
 
 _INDEX_STYLE = """body{font-family:sans-serif;margin:1em}table{border-collapse:collapse}
 th,td{border:1px solid #ccc;padding:3px 6px;vertical-align:top;font-size:13px}
@@ -642,6 +830,9 @@ def run_batch(
     slices: bool = True,
     render: bool = True,
     task: str = "fit",
+    morph: dict | None = None,
+    frames: int = 11,
+    pairs: str | os.PathLike = "chain",
     backend: str = "llvm",
     threads: int = 1,
     scheduler: str | os.PathLike | None = None,
@@ -655,12 +846,17 @@ def run_batch(
     Parameters
     ----------
     inputs : sequence of paths or glob patterns
-        Files, folders and patterns (see :func:`expand_inputs`): any input ``drskel.fit`` takes, 2D or 3D.
+        Files, folders and patterns (see :func:`expand_inputs`): any input ``drskel.fit`` takes, 2D or 3D;
+        fitted fields (``field.npz``, a fit batch's folder) for ``task="skeleton"``; shapes and built-in shape
+        names for ``task="morph"``, paired by ``pairs`` (:func:`morph_pairs`; may be empty with a CSV of pairs).
     out_dir : path
         ``<out_dir>/<name>/`` per shape, ``batch.csv``, ``index.html`` and ``errors/``.
-    preset, fit, skeleton, outline, fit_only, slices, render, task, backend, threads
+    preset, fit, skeleton, outline, fit_only, slices, render, task, morph, frames, backend, threads
         What each shape gets (:class:`Request`); ``fit`` and ``skeleton`` are field overrides over the
-        preset (the default preset of each shape's dimension when ``preset`` is None).
+        preset (the default preset of each shape's dimension when ``preset`` is None), ``morph`` over
+        :class:`~drskel.morph.config.MorphConfig`.
+    pairs : str or path
+        ``task="morph"``: ``chain``, ``first`` or a CSV file of pairs (:func:`morph_pairs`).
     scheduler : str or path, optional
         An existing Dask scheduler's address or scheduler file; default: a local cluster.
     workers : int, optional
@@ -677,9 +873,12 @@ def run_batch(
     inputs that match nothing and settings that are invalid for every shape.
     """
     request = Request(task, preset, dict(fit or {}), dict(skeleton or {}), outline or OutlineConfig(), fit_only,
-                      slices, render, backend, threads)
+                      slices, render, backend, threads, dict(morph or {}), frames)
     request.check()
-    specs = expand_inputs(inputs)
+    from_csv = task == "morph" and os.fspath(pairs) not in PAIRINGS
+    specs = expand_inputs(inputs, task) if inputs or not from_csv else []
+    if task == "morph":
+        specs = morph_pairs(specs, pairs)
     if not specs:
         raise InputError(f"no input shapes in {', '.join(map(str, inputs))}")
     out = Path(out_dir).resolve()  # the workers may run elsewhere: no path relative to this process' folder
@@ -691,7 +890,7 @@ def run_batch(
     todo = []
     for spec in specs:
         try:
-            digest = file_digest(spec.path)
+            digest = input_digest(spec)
         except OSError:
             digest = None  # the task reports it
         if _completed(out / spec.name, request, digest):
@@ -736,6 +935,7 @@ def _run(todo, request, out, results, progress, report, report_every, total, sch
                            + (f", dashboard {link}" if link else "") + "\n")
         tag = uuid.uuid4().hex[:6]
         futures = {client.submit(run_shape, str(spec.path), spec.name, request, str(out),
+                                 None if spec.target is None else str(spec.target),
                                  key=f"drskel-{spec.name}-{tag}", pure=False): spec for spec in todo}
         bar = BatchProgress(total, total - len(todo), progress) if progress is not None else None
         pending, done, failed, last_report = set(futures), 0, 0, time.perf_counter()

@@ -1,7 +1,9 @@
 """Command line: ``python -m drskel.batch INPUTS... --out DIR``: many shapes on Dask (:mod:`drskel.batch`).
 
 INPUTS are files, folders (every supported file in them) and glob patterns; every ``drskel.fit``
-option applies to every shape. Default: a local Dask cluster of one worker process per core (one
+option applies to every shape. ``--task skeleton`` takes fitted fields (a fit batch's folder: every
+``field.npz`` in it) and the ``--skeleton-*`` options; ``--task morph`` morphs pairs of shapes
+(``--pairs``) with the ``--morph-*`` options. Default: a local Dask cluster of one worker process per core (one
 Dr.Jit thread each); ``--scheduler ADDRESS`` sends the shapes to a running Dask scheduler. A rerun
 with the same inputs and options skips the shapes already complete. Exit codes: 0 every shape
 done (or complete before), 1 some shape failed (see ``DIR/batch.csv``), 2 bad arguments or no
@@ -16,7 +18,14 @@ import sys
 from pathlib import Path
 
 from drskel.cli.fit import add_run_arguments
-from drskel.config import FitConfig, OutlineConfig, SkeletonConfig, overrides_from
+from drskel.config import (
+    FitConfig,
+    OutlineConfig,
+    SkeletonConfig,
+    add_arguments,
+    overrides_from,
+)
+from drskel.morph.config import MorphConfig
 
 log = logging.getLogger("drskel.batch")
 
@@ -28,7 +37,7 @@ def _set_default(parser: argparse.ArgumentParser, dest: str, value, help_text: s
 
 
 def build_parser() -> argparse.ArgumentParser:
-    from drskel.batch import TASKS
+    from drskel.batch import PAIRINGS, TASKS
 
     parser = argparse.ArgumentParser(
         prog="python -m drskel.batch",
@@ -36,12 +45,19 @@ def build_parser() -> argparse.ArgumentParser:
         "writes), DIR/batch.csv and DIR/index.html. Resumable: shapes complete for the same input and settings "
         "are skipped.",
     )
-    parser.add_argument("inputs", nargs="+", metavar="INPUT",
+    parser.add_argument("inputs", nargs="*", metavar="INPUT",
                         help="point clouds, meshes or 2D images; folders (every supported file in them, recursively) "
-                        "and glob patterns (quoted: 'scans/**/*.ply')")
+                        "and glob patterns (quoted: 'scans/**/*.ply'); --task skeleton: field.npz files or a fit "
+                        "batch's folder; --task morph: shapes or built-in shape names")
     parser.add_argument("--out", type=Path, required=True, help="output folder")
     parser.add_argument("--task", choices=TASKS, default="fit",
-                        help="what each shape gets; fit: fit, skeleton and figures, as python -m drskel.fit")
+                        help="what each input gets; fit: fit, skeleton and figures, as python -m drskel.fit; "
+                        "skeleton: a fitted field's skeleton, as python -m drskel.skeleton; morph: a volume-"
+                        "preserving morph of each pair, as python -m drskel.morph")
+    parser.add_argument("--pairs", default="chain", metavar="|".join(PAIRINGS) + "|FILE.csv",
+                        help="--task morph: chain (each input into the next), first (the first into each other "
+                        "one) or a CSV file of source,target rows (then no INPUT is needed; default: chain)")
+    parser.add_argument("--frames", type=int, default=11, help="--task morph: frames from t = 0 to 1 (default: 11)")
     parser.add_argument("--fit-only", action="store_true", help="stop each shape after the fit (no skeleton)")
     parser.add_argument("--scheduler", default=None, metavar="ADDRESS",
                         help="a running Dask scheduler (tcp://host:8786) or its scheduler file (.json); its workers "
@@ -52,6 +68,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--dashboard", default=":8787",
                         help="address of the local cluster's Dask dashboard ('' for none; default :8787)")
     add_run_arguments(parser)
+    add_arguments(parser, MorphConfig, "morph (--task morph)", prefix="morph-")
     _set_default(parser, "threads", 1, "Dr.Jit threads of each worker (default: 1)")
     _set_default(parser, "backend", "llvm", "Dr.Jit backend of each worker (default: llvm; auto: CUDA if present)")
     _set_default(parser, "log_level", "WARNING", "log level of this process (each shape's log is in its log.txt)")
@@ -61,6 +78,8 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
+    if not args.inputs and not (args.task == "morph" and args.pairs.lower().endswith(".csv")):
+        parser.error("give at least one INPUT (or, with --task morph, a --pairs CSV file)")
     logging.basicConfig(level=args.log_level, format="%(levelname)s %(name)s: %(message)s")
     import distributed  # noqa: F401  (it sets its loggers' levels when imported: before ours, then)
 
@@ -73,7 +92,9 @@ def main(argv: list[str] | None = None) -> int:
         result = run_batch(
             args.inputs, args.out, preset=args.preset, fit=overrides_from(args, FitConfig),
             skeleton=overrides_from(args, SkeletonConfig, prefix="skeleton_"), outline=outline,
-            fit_only=args.fit_only, slices=args.slices, render=args.render, task=args.task, backend=args.backend,
+            fit_only=args.fit_only, slices=args.slices, render=args.render, task=args.task,
+            morph=overrides_from(args, MorphConfig, prefix="morph_"), frames=args.frames, pairs=args.pairs,
+            backend=args.backend,
             threads=args.threads, scheduler=args.scheduler, workers=args.workers, dashboard=args.dashboard or None,
         )
     except (InputError, ValueError, OSError) as error:

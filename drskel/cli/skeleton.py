@@ -22,27 +22,11 @@ from drskel.config import (
     write_config,
 )
 from drskel.errors import InputError
-from drskel.io.outlines import Outline, field_outline
+from drskel.pipeline import write_field_skeleton
 from drskel.runtime.backend import BackendError
-from drskel.skeleton.extract import Skeleton, extract_skeleton, write_skeleton
-from drskel.skeleton.meshing import SkeletalMesh
-from drskel.viz.figures2d import write_planar_skeleton
+from drskel.skeleton.extract import extract_skeleton
 
 log = logging.getLogger("drskel.skeleton")
-
-
-def _write_planar_field_skeleton(out: Path, field, skeleton: Skeleton, summary: dict, source: str) -> None:
-    """``skeleton.svg`` and the graph in ``skeleton.json`` of a 2D field's skeleton, in input units.
-
-    The outline drawn is the field's zero level set (:func:`drskel.io.outlines.field_outline`):
-    the input's outline is not stored with the field.
-    """
-    norm = field.normalization
-    outline = field_outline(field, source=source)
-    outline = Outline(tuple(norm.from_unit(contour) for contour in outline.contours), source=outline.source)
-    mesh = SkeletalMesh(norm.from_unit(skeleton.mesh.vertices), norm.length_from_unit(skeleton.mesh.radii),
-                        skeleton.mesh.edges, skeleton.mesh.triangles)
-    write_planar_skeleton(Path(out), mesh, summary, outline)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -76,9 +60,7 @@ def main(argv: list[str] | None = None) -> int:
         # Checked before any work; the new files join what the folder holds (e.g. the fit beside the field).
         folder = RunFolder.prepare(out, keep=True)
         skeleton = extract_skeleton(field, config)
-        summary = write_skeleton(folder.path, skeleton, field.normalization)
-        if field.dim == 2:
-            _write_planar_field_skeleton(folder.path, field, skeleton, summary, str(args.field))
+        write_field_skeleton(folder.path, field, skeleton, str(args.field))
         write_config(folder.path / "skeleton_config.json", skeleton=config, field=str(args.field))
         folder.commit()
     except (InputError, BackendError) as error:
