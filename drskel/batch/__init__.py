@@ -927,7 +927,8 @@ def _run(todo, request, out, results, progress, report, report_every, total, sch
 
     errors = out / ERRORS
     with dask_client(scheduler, workers, request.threads, dashboard) as client:
-        link = dashboard_of(client)
+        # A local cluster asked for none still serves its HTTP routes under the name "dashboard": no address then.
+        link = dashboard_of(client) if scheduler is not None or dashboard is not None else None
         if progress is not None:
             where = f"scheduler {client.scheduler.address}" if scheduler is not None else "a local cluster"
             workers_now = len(client.scheduler_info().get("workers", {}))
