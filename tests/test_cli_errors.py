@@ -11,6 +11,7 @@ from drskel.cli import fit as fit_cli
 from drskel.cli import glyphs as glyphs_cli
 from drskel.cli import skeleton as skeleton_cli
 from drskel.errors import InputError
+from drskel.nn.loop import FitDiverged
 
 # The module, not the function of the same name that drskel.pipeline also names.
 PIPELINE = importlib.import_module("drskel.pipeline")
@@ -32,7 +33,7 @@ def test_a_bug_in_a_fit_stage_is_not_bad_input(tmp_path, monkeypatch, bug):
 
 @pytest.mark.parametrize("stage, error", [
     ("load_input", InputError("shape.xyz: bad input")),
-    ("pipeline", FloatingPointError("the eikonal term is NaN")),  # a diverged fit
+    ("pipeline", FitDiverged("the eikonal term is NaN")),  # a diverged fit
 ])
 def test_bad_input_and_a_diverged_fit_exit_2(tmp_path, monkeypatch, capsys, stage, error):
     monkeypatch.setattr(fit_cli, "start", lambda args: None)
@@ -98,3 +99,16 @@ def test_every_command_prints_its_help(module):
     done = subprocess.run([sys.executable, "-m", module, "--help"], capture_output=True, text=True, timeout=120)
     assert done.returncode == 0, done.stderr
     assert "usage:" in done.stdout
+
+
+def test_morph_and_template_commands_let_a_bug_through(monkeypatch):
+    """A ValueError from the code is a bug (traceback), not bad input (exit 2): only drskel's own errors are refused."""
+    from drskel.cli import morph as morph_cli
+    from drskel.cli import template as template_cli
+
+    monkeypatch.setattr(morph_cli, "start", failing(ValueError("a bug")))
+    with pytest.raises(ValueError, match="a bug"):
+        morph_cli.main(["disk0", "ellipse", "--out", "never"])
+    monkeypatch.setattr(template_cli, "start", failing(ValueError("a bug")))
+    with pytest.raises(ValueError, match="a bug"):
+        template_cli.main(["--out", "never"])

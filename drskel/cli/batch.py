@@ -17,6 +17,7 @@ import logging
 import sys
 from pathlib import Path
 
+from drskel.cli.common import refuse, user_errors
 from drskel.cli.fit import add_run_arguments
 from drskel.config import (
     FitConfig,
@@ -85,7 +86,6 @@ def main(argv: list[str] | None = None) -> int:
 
     logging.getLogger("distributed").setLevel(args.log_level)  # Dask logs its cluster's every step at INFO
     from drskel.batch import run_batch
-    from drskel.errors import InputError
 
     try:
         outline = OutlineConfig(**overrides_from(args, OutlineConfig))
@@ -97,8 +97,8 @@ def main(argv: list[str] | None = None) -> int:
             backend=args.backend,
             threads=args.threads, scheduler=args.scheduler, workers=args.workers, dashboard=args.dashboard or None,
         )
-    except (InputError, ValueError, OSError) as error:
-        parser.exit(2, f"{parser.prog}: error: {error}\n")
+    except (*user_errors(), OSError) as error:  # OSError: DIR cannot be made or written
+        refuse(parser, error)
     except KeyboardInterrupt:
         print(f"{parser.prog}: interrupted; the same command goes on where this one stopped", file=sys.stderr)
         return 130

@@ -14,6 +14,7 @@ import logging
 import sys
 from pathlib import Path
 
+from drskel.cli.common import interrupted, refuse, user_errors
 from drskel.config import (
     FIT_PRESETS,
     FitConfig,
@@ -110,14 +111,12 @@ def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     # Imported here so that --help works without starting Dr.Jit.
-    from drskel.errors import InputError
     from drskel.fit.train import Checkpoint
     from drskel.io.demo import torus_cloud
     from drskel.io.outlines import font_outline, glyph_label
     from drskel.io.run_folder import RunFolder, interrupt_on_terminate, partial_path
     from drskel.nn.loop import Progress
     from drskel.pipeline import load_input, pipeline
-    from drskel.runtime.backend import BackendError
 
     interrupt_on_terminate()
     folder = None
@@ -154,15 +153,13 @@ def main(argv: list[str] | None = None) -> int:
         result = pipeline(shape, config, skeleton_config, folder, fit_only=args.fit_only, slices=args.slices,
                           render=args.render, callback=Progress(config.steps, start=resume.step if resume else 0),
                           resume=resume, outline_config=outline_config, meta={"run": {"options": options}})
-    except (InputError, FloatingPointError, BackendError) as error:  # bad input, a diverged fit, no backend
-        if folder is not None:
-            folder.discard()
-        parser.exit(2, f"{parser.prog}: error: {error}\n")
+    except user_errors() as error:
+        refuse(parser, error, folder)
     except KeyboardInterrupt:
-        log.warning("interrupted: %s", "nothing written" if folder is None else folder.after_interrupt())
+        code = interrupted(log, folder)
         if folder is not None and folder.state == "partial":
             log.warning("continue with: python -m drskel.fit --resume %s", partial_path(folder.out) / "checkpoint.npz")
-        return 130
+        return code
     if result.fit.checkpoint is not None:
         # The checkpoint holds every option of the run: --resume alone continues it.
         log.warning("continue with: python -m drskel.fit --resume %s", result.out_dir / "checkpoint.npz")

@@ -17,6 +17,8 @@ import sys
 import time
 from pathlib import Path
 
+from drskel.cli.common import interrupted, refuse, user_errors
+
 log = logging.getLogger("drskel.glyphs")
 
 
@@ -51,7 +53,6 @@ def main(argv: list[str] | None = None) -> int:
     from drskel.io.outlines import font_outline
     from drskel.io.run_folder import RunFolder, interrupt_on_terminate
     from drskel.pipeline import load_input
-    from drskel.runtime.backend import BackendError
 
     interrupt_on_terminate()
     chars = _unique(args.chars)
@@ -69,13 +70,10 @@ def main(argv: list[str] | None = None) -> int:
         outlines = [font_outline(args.font, c, outline_config.glyph_size, outline_config.glyph_margin) for c in chars]
         shapes = [load_input(outline, outline_config, loading.mesh_samples, loading.seed) for outline in outlines]
         chosen, fit_config, skeleton_config = configs_from(args, 2)
-    except (InputError, BackendError) as error:
-        if folder is not None:
-            folder.discard()
-        parser.exit(2, f"{parser.prog}: error: {error}\n")
+    except user_errors() as error:
+        refuse(parser, error, folder)
     except KeyboardInterrupt:
-        log.warning("interrupted: %s", "nothing written" if folder is None else folder.after_interrupt())
-        return 130
+        return interrupted(log, folder)
     try:
         return _run_glyphs(args, chars, shapes, chosen, fit_config, skeleton_config, outline_config, folder)
     except KeyboardInterrupt:
@@ -87,7 +85,6 @@ def _run_glyphs(args, chars, shapes, chosen, fit_config, skeleton_config, outlin
     import numpy as np
     from PIL import Image
 
-    from drskel.errors import InputError
     from drskel.io.atomic import write_json
     from drskel.io.outlines import glyph_label
     from drskel.pipeline import pipeline
@@ -107,7 +104,7 @@ def _run_glyphs(args, chars, shapes, chosen, fit_config, skeleton_config, outlin
                               outline_config=outline_config)
             if result.fit.checkpoint is not None:  # Ctrl-C or SIGTERM in a fit: a set of glyphs is not resumed
                 raise KeyboardInterrupt
-        except (InputError, FloatingPointError) as error:  # this glyph's input, or its fit diverged
+        except user_errors() as error:  # this glyph's input, or its fit diverged
             failed += 1
             log.error("%s (%r) failed: %s", label, char, error)
             rows.append({**row, "error": str(error)})

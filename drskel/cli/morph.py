@@ -14,6 +14,7 @@ import logging
 import sys
 from pathlib import Path
 
+from drskel.cli.common import refuse, user_errors
 from drskel.config import add_arguments, add_runtime_arguments, overrides_from, start
 from drskel.morph.config import MorphConfig
 
@@ -51,8 +52,7 @@ def main(argv: list[str] | None = None) -> int:
         parser.error("give both SOURCE and TARGET, or neither (the built-in demo)")
     from drskel.errors import InputError
     from drskel.morph.api import DEMO, morph
-    from drskel.nn.loop import Checkpoint, FitDiverged, Progress
-    from drskel.runtime.backend import BackendError
+    from drskel.nn.loop import Checkpoint, Progress
 
     demo = args.source is None
     source, target = (DEMO if demo else (args.source, args.target))
@@ -69,8 +69,8 @@ def main(argv: list[str] | None = None) -> int:
                        start=resume.step if phase == "morph" else 0),
                        pretrain_callback=Progress(max(config.pretrain_steps, 1)), resume=resume,
                        skeletons=args.skeletons, render=args.render)
-    except (InputError, ValueError, FitDiverged, BackendError) as error:
-        parser.exit(2, f"{parser.prog}: error: {error}\n")
+    except user_errors() as error:
+        refuse(parser, error)
     if result.checkpoint is not None:
         given = "" if demo else f"{source} {target} "
         log.warning("continue with: python -m drskel.morph %s--out %s --resume %s", given, out, out / "checkpoint.npz")

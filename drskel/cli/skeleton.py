@@ -10,6 +10,7 @@ import logging
 import sys
 from pathlib import Path
 
+from drskel.cli.common import interrupted, refuse, user_errors
 from drskel.config import (
     SKELETON_PRESETS,
     SkeletonConfig,
@@ -21,9 +22,7 @@ from drskel.config import (
     start,
     write_config,
 )
-from drskel.errors import InputError
 from drskel.pipeline import write_field_skeleton
-from drskel.runtime.backend import BackendError
 from drskel.skeleton.extract import extract_skeleton
 
 log = logging.getLogger("drskel.skeleton")
@@ -63,13 +62,10 @@ def main(argv: list[str] | None = None) -> int:
         write_field_skeleton(folder.path, field, skeleton, str(args.field))
         write_config(folder.path / "skeleton_config.json", skeleton=config, field=str(args.field))
         folder.commit()
-    except (InputError, BackendError) as error:
-        if folder is not None:
-            folder.discard()
-        parser.exit(2, f"{parser.prog}: error: {error}\n")
+    except user_errors() as error:
+        refuse(parser, error, folder)
     except KeyboardInterrupt:
-        log.warning("interrupted: %s", "nothing written" if folder is None else folder.after_interrupt())
-        return 130
+        return interrupted(log, folder)
     log.info("wrote %s", out)
     return 0
 

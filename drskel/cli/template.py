@@ -13,6 +13,7 @@ import logging
 import sys
 from pathlib import Path
 
+from drskel.cli.common import refuse, user_errors
 from drskel.config import add_arguments, add_runtime_arguments, overrides_from, start
 
 log = logging.getLogger("drskel.template")
@@ -45,8 +46,7 @@ def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     from drskel.errors import InputError
-    from drskel.nn.loop import FitDiverged, Progress
-    from drskel.runtime.backend import BackendError
+    from drskel.nn.loop import Progress
     from drskel.template.config import TemplateConfig
     from drskel.template.pipeline import learn
 
@@ -62,8 +62,8 @@ def main(argv: list[str] | None = None) -> int:
         learned = learn(sources, config, out, compare=args.compare or demo, resume=args.resume,
                         progress=lambda steps: Progress(steps), figures=args.figures,
                         resolution=args.metric_resolution)
-    except (InputError, FitDiverged, BackendError) as error:
-        parser.exit(2, f"{parser.prog}: error: {error}\n")
+    except user_errors() as error:
+        refuse(parser, error)
     if learned.interrupted is not None:
         log.warning("interrupted; continue with: python -m drskel.template %s --out %s --resume",
                     " ".join(args.shapes), out)
