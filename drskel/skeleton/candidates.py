@@ -342,8 +342,10 @@ def merge_candidates(candidates: Candidates, merge_radius: float) -> Candidates:
     keeps the points the paper's criterion trusts most; for an exact SDF (all ``grad_norm``
     equal) it is the authors' index order.
 
-    Cost: the close pairs from one ``cKDTree.query_pairs`` (O(n log n + pairs)), then one pass
-    over the sorted candidates (O(n + pairs)).
+    Cost: one ``cKDTree`` and one ball query per kept candidate (O(n log n + kept * ball)); a
+    candidate is in the balls of a bounded number of kept ones, which lie ``merge_radius`` apart.
+    Listing every close pair instead costs O(pairs), quadratic where the candidates crowd a
+    skeleton curve (40 000 samples of a torus: 1.4 s against 0.05 s).
 
     Parameters
     ----------
@@ -361,18 +363,13 @@ def merge_candidates(candidates: Candidates, merge_radius: float) -> Candidates:
     if not merge_radius >= 0:
         raise InputError(f"merge_radius: expected a distance >= 0, got {merge_radius!r}")
     count = len(candidates)
-    pairs = cKDTree(candidates.points).query_pairs(merge_radius, output_type="ndarray")
-    # Symmetric adjacency in CSR form: neighbours of i are neighbour[start[i]:start[i + 1]].
-    ends = np.concatenate([pairs, pairs[:, ::-1]]) if pairs.size else np.zeros((0, 2), np.int64)
-    ends = ends[np.argsort(ends[:, 0], kind="stable")]
-    start = np.searchsorted(ends[:, 0], np.arange(count + 1))
-    neighbour = ends[:, 1]
+    tree = cKDTree(candidates.points)
     removed = np.zeros(count, bool)
     kept = np.zeros(count, bool)
     for i in np.argsort(candidates.grad_norm, kind="stable"):
         if not removed[i]:
             kept[i] = True
-            removed[neighbour[start[i] : start[i + 1]]] = True
+            removed[tree.query_ball_point(candidates.points[i], merge_radius)] = True
     log.info("merge: %d of %d candidates kept (merge_radius=%g)", kept.sum(), count, merge_radius)
     return candidates.subset(kept)
 
