@@ -13,11 +13,15 @@ from drskel.runtime import backend
 from drskel.runtime.backend import ALIGNMENT, aligned_copy
 from drskel.skeleton.samples import (
     SurfaceSamples,
+    grid_cell,
+    grid_neighbours,
     narrow_gap,
+    nearest_neighbours,
     project,
     repulsion_constants,
     sample_surface,
     small_cavities,
+    unit_normals,
     unsupported,
 )
 
@@ -132,11 +136,28 @@ def jit_kernels(function, *args, **kwargs):
 
 def test_one_kernel_per_projection_and_per_iteration_each_compiled_once():
     kernels = jit_kernels(sample_surface, TORUS, 300, seed=5, repulsion_iterations=3)
-    # Projection, 3 repulsion iterations, final projection: two distinct kernels in all.
-    assert len(kernels) == 1 + 3 + 1
+    # Projection, 3 repulsion iterations (the neighbour search, the move), final projection: three
+    # distinct kernels in all.
+    assert len(kernels) == 1 + 3 * 2 + 1
     hashes = [k["hash"] for k in kernels]
-    assert hashes[0] == hashes[4] and hashes[1] == hashes[2] == hashes[3] and hashes[0] != hashes[1]
-    assert all(k["cache_hit"] for k in kernels[2:])
+    assert hashes[0] == hashes[7] and hashes[1] == hashes[3] == hashes[5] and hashes[2] == hashes[4] == hashes[6]
+    assert len({hashes[0], hashes[1], hashes[2]}) == 3
+    assert all(k["cache_hit"] for k in kernels[3:])
+
+
+@pytest.mark.parametrize("dim", [2, 3])
+def test_the_grid_finds_the_nearest_neighbours_of_cKDTree(dim):
+    rng = np.random.default_rng(dim)
+    on_sphere = unit_normals(rng.normal(size=(3000, dim)))
+    clumped = np.concatenate([rng.uniform(-1, 1, (500, dim)), 0.01 * rng.normal(size=(200, dim))])
+    for points in (on_sphere, clumped):
+        exact = nearest_neighbours(points, 3)
+        cell = grid_cell(points, 3)
+        # The isolated points of the clumped set, and all of them with a tiny cell, go to cKDTree.
+        for side in (cell, cell / 10):
+            index, farthest = grid_neighbours(points, 3, side)
+            assert np.array_equal(index, exact)
+            assert np.allclose(farthest, np.linalg.norm(points[exact[:, -1]] - points, axis=1))
 
 
 def test_kernels_do_not_depend_on_the_alignment_of_numpy_buffers():

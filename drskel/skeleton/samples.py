@@ -41,10 +41,11 @@ Cost. The field evaluation dominates: the projection loop evaluates it once per 
 (its body holds the network once, which halves the compile time of a neural field), a
 repulsion iteration once per sample. The move, the evaluation and the Newton step of an
 iteration are one Dr.Jit kernel (the same each iteration: compiled once, then a cache hit);
-the kNN search runs on the CPU (scipy's ``cKDTree``, one thread: more threads only compete
-with Dr.Jit's), every iteration: searching every second iteration only roughens the result
-(measured: the coefficient of variation of the nearest-sample distance on a fitted torus
-rises from 0.22 to 0.30).
+the kNN search runs every iteration (searching every second iteration only roughens the
+result: the coefficient of variation of the nearest-sample distance on a fitted torus rises
+from 0.22 to 0.30), on a uniform grid in a second Dr.Jit kernel (:func:`grid_neighbours`:
+``cKDTree``'s neighbours in its order, on Dr.Jit's threads instead of one, about half its time
+at 40 000 samples), ``cKDTree`` only for the few samples the grid's cells are too small for.
 Inputs reach Dr.Jit on 64-byte aligned buffers (:func:`dr_points`): Dr.Jit maps a NumPy
 buffer without copying and compiles for its alignment, so that otherwise the kernel's code,
 and with it its cache key, would change from call to call.
@@ -268,6 +269,104 @@ def nearest_neighbours(points: np.ndarray, neighbours: int) -> np.ndarray:
     return index[:, 1:]
 
 
+#: Cell side of :func:`grid_neighbours`' grid, in median distances from a sample to its ``K``-th
+#: nearest one: the 27 cells around a sample then hold its ``K`` nearest for all but the
+#: isolated ones, and about 60 samples of a surface.
+GRID_CELL = 2.0
+
+#: Most cells along an axis of the grid, so that a cell's key fits in 32 bits.
+GRID_MAX_CELLS = 1024
+
+
+def grid_cell(points: np.ndarray, neighbours: int) -> float:
+    """The cell side :func:`grid_neighbours` is fastest with for ``points`` (N, dim): ``GRID_CELL`` median
+    distances from a point to its ``neighbours``-th nearest one (one ``cKDTree`` search)."""
+    distance, _ = cKDTree(points).query(points, k=neighbours + 1)
+    return GRID_CELL * float(np.median(distance[:, -1]))
+
+
+def grid_neighbours(points: np.ndarray, neighbours: int, cell: float) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`nearest_neighbours` by a uniform grid searched in Dr.Jit, and each point's distance to the farthest.
+
+    Returns the same (N, neighbours) int64 indices as :func:`nearest_neighbours` (ties aside: the
+    same neighbours in the same order) and (N,) float64 distances to the last of them.
+    The points are sorted by cell (cells of side ``cell``, keys in row-major order, so that a
+    column of cells along the last axis is one run of the sorted points, its start looked up in
+    a table of ``side^(dim - 1)`` entries); one lane per point, in the sorted order, scans the
+    runs of the ``3^(dim - 1)`` columns around its cell and keeps the ``neighbours`` nearest
+    (squared distances in float64, as ``cKDTree``). They are exact when the farthest of them is
+    within ``cell``: every point that close lies in the columns scanned. The other points
+    (isolated ones, or all when ``cell`` is too small) are searched by ``cKDTree``.
+    Cost: O(N log N) for the sort, O(N) for the search, on Dr.Jit's threads; about half of
+    ``cKDTree``'s (one thread) on 40 000 samples of a surface with ``GRID_CELL`` median distances.
+    """
+    ad = backend.current().ad
+    count, dim = points.shape
+    low = points.min(axis=0)
+    cell = max(float(cell), float(np.max(points.max(axis=0) - low)) / (GRID_MAX_CELLS - 1), 1e-30)
+    side = int(np.max(np.floor((points.max(axis=0) - low) / cell))) + 1
+    coordinate = np.minimum(np.floor((points - low) / cell).astype(np.int64), side - 1)
+    key = coordinate[:, 0]
+    for k in range(1, dim):
+        key = key * side + coordinate[:, k]
+    order = np.argsort(key, kind="stable")
+    # Where each column's run starts in the sorted order (one entry per column, and the end).
+    columns = side ** (dim - 1)
+    column_start = np.searchsorted(key[order], np.arange(columns + 1, dtype=np.int64) * side)
+
+    Int = ad.Int32
+    starts = dr_indices(column_start)
+    # Lanes in the sorted order too: the lanes of a SIMD packet then scan the same cells.
+    own = [ad.Float64(backend.aligned_copy(points[order, k], np.float64)) for k in range(dim)]
+    own_cell = [Int(backend.aligned_copy(coordinate[order, k], np.int32)) for k in range(dim)]
+    me = dr.arange(ad.UInt32, count)
+    size = dr.opaque(Int, side)
+    best = [dr.full(ad.Float64, dr.inf, count) for _ in range(neighbours)]
+    found = [dr.zeros(ad.UInt32, count) for _ in range(neighbours)]
+
+    def visit(j, end, *state):
+        offset = [dr.gather(ad.Float64, own[k], j) - own[k] for k in range(dim)]
+        distance = offset[0] * offset[0]
+        for k in range(1, dim):
+            distance = distance + offset[k] * offset[k]
+        best, found = list(state[:neighbours]), list(state[neighbours:])
+        # Insertion into the sorted list; strict, so that the first found of equal distances stays first.
+        carry_d, carry_i = distance, j
+        take = (distance < best[-1]) & (j != me)
+        for slot in range(neighbours):
+            swap = take & (carry_d < best[slot])
+            best[slot], carry_d = dr.select(swap, carry_d, best[slot]), dr.select(swap, best[slot], carry_d)
+            found[slot], carry_i = dr.select(swap, carry_i, found[slot]), dr.select(swap, found[slot], carry_i)
+        return (j + 1, end, *best, *found)
+
+    for column in np.ndindex(*(3,) * (dim - 1)):
+        inside = dr.full(ad.Bool, True, count)
+        index = dr.zeros(Int, count)
+        for k, step in enumerate(column):
+            c = own_cell[k] + (step - 1)
+            inside &= (c >= 0) & (c < size)
+            index = index * size + c
+        index = ad.UInt32(dr.select(inside, index, 0))
+        start = dr.gather(ad.UInt32, starts, index)
+        end = dr.select(inside, dr.gather(ad.UInt32, starts, index + 1), start)
+        _, _, *state = dr.while_loop(
+            state=(start, end, *best, *found),
+            cond=lambda j, end, *rest: j < end,
+            body=visit,
+        )
+        best, found = state[:neighbours], state[neighbours:]
+    dr.eval(best, found)
+    index = np.empty((count, neighbours), np.int64)
+    index[order] = order[np.stack([np.asarray(f, np.int64) for f in found], axis=1)]
+    farthest = np.empty(count)
+    farthest[order] = np.sqrt(np.asarray(best[-1], np.float64))
+    missed = ~(farthest <= cell)
+    if missed.any():
+        distance, near = cKDTree(points).query(points[missed], k=neighbours + 1)
+        index[missed], farthest[missed] = near[:, 1:], distance[:, -1]
+    return index, farthest
+
+
 def _repulsion_iteration(sdf, x, normal, neighbour, step: float, sigma: float, box: tuple[float, float]):
     """One repulsion move (module docstring) and one Newton step, per lane (symbolic).
 
@@ -308,13 +407,16 @@ def _repel(sdf, points, normals, box, iterations: int, neighbours: int, step: fl
     step from ``u = 0`` (not yet re-projected to ``tol``).
     """
     iteration = _iteration_function(sdf, step, sigma, box)
+    cell = grid_cell(points, neighbours)
     for _ in range(iterations):
         if points.shape[0] <= neighbours:
             raise InputError(
                 f"neighbours: {points.shape[0]} samples are left, too few for neighbours={neighbours}; "
                 "raise count or newton_steps"
             )
-        index = nearest_neighbours(points, neighbours)
+        index, farthest = grid_neighbours(points, neighbours, cell)
+        # The grid follows the spacing as the repulsion evens it out.
+        cell = GRID_CELL * float(np.median(farthest))
         neighbour = [dr_indices(index[:, k]) for k in range(neighbours)]
         x, normal, evaluated_inside = iteration(to_dr_points(points), to_dr_points(normals), neighbour)
         dr.eval(x, normal, evaluated_inside)
