@@ -278,6 +278,50 @@ GRID_CELL = 2.0
 GRID_MAX_CELLS = 1024
 
 
+def _grid_search(starts, own, own_cell, side, me, best, found):
+    """The kernel of :func:`grid_neighbours`: per lane (a point, in the sorted order), the ``len(best)``
+    nearest points of the columns around its cell; ``best`` (squared distances) and ``found``
+    (sorted positions) start at inf and 0. Recorded once by ``dr.freeze`` (its tracing took
+    as long as its run)."""
+    ad = backend.current().ad
+    dim, neighbours = len(own), len(best)
+
+    def visit(j, end, *state):
+        offset = [dr.gather(ad.Float64, own[k], j) - own[k] for k in range(dim)]
+        distance = offset[0] * offset[0]
+        for k in range(1, dim):
+            distance = distance + offset[k] * offset[k]
+        best, found = list(state[:neighbours]), list(state[neighbours:])
+        # Insertion into the sorted list; strict, so that the first found of equal distances stays first.
+        carry_d, carry_i = distance, j
+        take = (distance < best[-1]) & (j != me)
+        for slot in range(neighbours):
+            swap = take & (carry_d < best[slot])
+            best[slot], carry_d = dr.select(swap, carry_d, best[slot]), dr.select(swap, best[slot], carry_d)
+            found[slot], carry_i = dr.select(swap, carry_i, found[slot]), dr.select(swap, found[slot], carry_i)
+        return (j + 1, end, *best, *found)
+
+    for column in np.ndindex(*(3,) * (dim - 1)):
+        cell = [own_cell[k] + (step - 1) for k, step in enumerate(column)]
+        inside, index = (cell[0] >= 0) & (cell[0] < side), cell[0]
+        for c in cell[1:]:
+            inside &= (c >= 0) & (c < side)
+            index = index * side + c
+        index = ad.UInt32(dr.select(inside, index, 0))
+        start = dr.gather(ad.UInt32, starts, index)
+        end = dr.select(inside, dr.gather(ad.UInt32, starts, index + 1), start)
+        _, _, *state = dr.while_loop(
+            state=(start, end, *best, *found),
+            cond=lambda j, end, *rest: j < end,
+            body=visit,
+        )
+        best, found = state[:neighbours], state[neighbours:]
+    return best, found
+
+
+_GRID_SEARCH = dr.freeze(_grid_search)
+
+
 def grid_cell(points: np.ndarray, neighbours: int) -> float:
     """The cell side :func:`grid_neighbours` is fastest with for ``points`` (N, dim): ``GRID_CELL`` median
     distances from a point to its ``neighbours``-th nearest one (one ``cKDTree`` search)."""
@@ -302,60 +346,29 @@ def grid_neighbours(points: np.ndarray, neighbours: int, cell: float) -> tuple[n
     """
     ad = backend.current().ad
     count, dim = points.shape
-    low = points.min(axis=0)
-    cell = max(float(cell), float(np.max(points.max(axis=0) - low)) / (GRID_MAX_CELLS - 1), 1e-30)
-    side = int(np.max(np.floor((points.max(axis=0) - low) / cell))) + 1
-    coordinate = np.minimum(np.floor((points - low) / cell).astype(np.int64), side - 1)
-    key = coordinate[:, 0]
+    # Coordinate rows (dim, N): numpy reduces and gathers them several times faster than (N, dim) columns.
+    rows = np.ascontiguousarray(points.T)
+    low, high = rows.min(axis=1), rows.max(axis=1)
+    cell = max(float(cell), float(np.max(high - low)) / (GRID_MAX_CELLS - 1), 1e-30)
+    side = int(np.max(np.floor((high - low) / cell))) + 1
+    coordinate = np.minimum(np.floor((rows - low[:, None]) / cell).astype(np.int64), side - 1)
+    key = coordinate[0]
     for k in range(1, dim):
-        key = key * side + coordinate[:, k]
-    order = np.argsort(key, kind="stable")
+        key = key * side + coordinate[k]
+    # By key, then index (a stable sort; the unique keys let the faster value sort do it).
+    order = np.sort(key * count + np.arange(count)) % count
     # Where each column's run starts in the sorted order (one entry per column, and the end).
     columns = side ** (dim - 1)
     column_start = np.searchsorted(key[order], np.arange(columns + 1, dtype=np.int64) * side)
 
     Int = ad.Int32
-    starts = dr_indices(column_start)
     # Lanes in the sorted order too: the lanes of a SIMD packet then scan the same cells.
-    own = [ad.Float64(backend.aligned_copy(points[order, k], np.float64)) for k in range(dim)]
-    own_cell = [Int(backend.aligned_copy(coordinate[order, k], np.int32)) for k in range(dim)]
-    me = dr.arange(ad.UInt32, count)
-    size = dr.opaque(Int, side)
+    own = [ad.Float64(backend.aligned_copy(row, np.float64)) for row in rows[:, order]]
+    own_cell = [Int(backend.aligned_copy(row, np.int32)) for row in coordinate[:, order]]
     best = [dr.full(ad.Float64, dr.inf, count) for _ in range(neighbours)]
     found = [dr.zeros(ad.UInt32, count) for _ in range(neighbours)]
-
-    def visit(j, end, *state):
-        offset = [dr.gather(ad.Float64, own[k], j) - own[k] for k in range(dim)]
-        distance = offset[0] * offset[0]
-        for k in range(1, dim):
-            distance = distance + offset[k] * offset[k]
-        best, found = list(state[:neighbours]), list(state[neighbours:])
-        # Insertion into the sorted list; strict, so that the first found of equal distances stays first.
-        carry_d, carry_i = distance, j
-        take = (distance < best[-1]) & (j != me)
-        for slot in range(neighbours):
-            swap = take & (carry_d < best[slot])
-            best[slot], carry_d = dr.select(swap, carry_d, best[slot]), dr.select(swap, best[slot], carry_d)
-            found[slot], carry_i = dr.select(swap, carry_i, found[slot]), dr.select(swap, found[slot], carry_i)
-        return (j + 1, end, *best, *found)
-
-    for column in np.ndindex(*(3,) * (dim - 1)):
-        inside = dr.full(ad.Bool, True, count)
-        index = dr.zeros(Int, count)
-        for k, step in enumerate(column):
-            c = own_cell[k] + (step - 1)
-            inside &= (c >= 0) & (c < size)
-            index = index * size + c
-        index = ad.UInt32(dr.select(inside, index, 0))
-        start = dr.gather(ad.UInt32, starts, index)
-        end = dr.select(inside, dr.gather(ad.UInt32, starts, index + 1), start)
-        _, _, *state = dr.while_loop(
-            state=(start, end, *best, *found),
-            cond=lambda j, end, *rest: j < end,
-            body=visit,
-        )
-        best, found = state[:neighbours], state[neighbours:]
-    dr.eval(best, found)
+    best, found = _GRID_SEARCH(dr_indices(column_start), own, own_cell, dr.opaque(Int, side),
+                               dr_indices(np.arange(count)), best, found)
     index = np.empty((count, neighbours), np.int64)
     index[order] = order[np.stack([np.asarray(f, np.int64) for f in found], axis=1)]
     farthest = np.empty(count)
