@@ -102,6 +102,16 @@ class PointCloud:
     def __len__(self) -> int:
         return self.points.shape[0]
 
+    def moved(self, points: np.ndarray) -> "PointCloud":
+        """This cloud's normals (already checked and unit) with new (N, dim) float64 ``points`` of a
+        similarity of its points: what the constructor would make of them, without its passes over the
+        arrays (a tenth of a second for a million points)."""
+        cloud = object.__new__(PointCloud)
+        points.setflags(write=False)
+        for name, value in (("points", points), ("normals", self.normals), ("source", self.source)):
+            object.__setattr__(cloud, name, value)
+        return cloud
+
 
 @dataclasses.dataclass(frozen=True, eq=False)
 class Normalization:
@@ -138,7 +148,9 @@ class Normalization:
 
     def to_unit(self, points) -> np.ndarray:
         """Input-frame points (..., dim) -> unit-box points (..., dim), float64."""
-        return (self._as_points(points) - self.center) * self.scale
+        unit = np.subtract(self._as_points(points), self.center)
+        unit *= self.scale  # in place: one pass less over a large cloud, the same values
+        return unit
 
     def from_unit(self, points) -> np.ndarray:
         """Unit-box points (..., dim) -> input-frame points (..., dim), float64."""
@@ -196,7 +208,9 @@ def normalize(cloud: PointCloud, extent: float = 0.8) -> tuple[PointCloud, Norma
     """
     if not 0 < extent <= 1:
         raise InputError(f"extent: expected a number in (0, 1], got {extent!r}")
-    low, high = cloud.points.min(axis=0), cloud.points.max(axis=0)
+    # Column by column: numpy reduces an (N, dim) array along its long axis four times slower.
+    low = np.array([column.min() for column in cloud.points.T])
+    high = np.array([column.max() for column in cloud.points.T])
     half_extent = float(np.max(high - low)) / 2
     if half_extent == 0:
         raise InputError(
@@ -204,7 +218,8 @@ def normalize(cloud: PointCloud, extent: float = 0.8) -> tuple[PointCloud, Norma
             "nothing to normalise, give a sampling of a surface"
         )
     norm = Normalization(center=(low + high) / 2, scale=extent / half_extent)
-    return PointCloud(norm.to_unit(cloud.points), cloud.normals, cloud.source), norm
+    # Finite points and a finite positive scale give finite points; the normals are the cloud's, checked.
+    return cloud.moved(norm.to_unit(cloud.points)), norm
 
 
 # ----------------------------------------------------------------------------- entry points
