@@ -40,6 +40,10 @@ QUICK_SAMPLES = (1_000, 2_000, 4_000)
 QUICK_POINTS = (5_000, 20_000, 80_000)
 COLUMNS = ("sweep", "size", "stage", "seconds", "peak_mb", "growth_mb", "note")
 EXPONENT_TARGET = 1.2
+#: The issue's targets on 2 cores: the whole skeleton stage at this many samples within this many seconds
+#: and selection gap, and the largest input's fit within this peak memory.
+STAGE_TARGET = (40_000, 30.0, 0.01)
+MEMORY_TARGET_MB = 4096.0
 
 
 def rss() -> int:
@@ -190,7 +194,30 @@ def report(rows: list[dict], slopes: dict, meta: dict) -> str:
     notes = [r for r in rows if r["stage"] == "selection"]
     if notes:
         lines += ["", "Selection per size: " + "; ".join(f"{r['size']:,}: {r['note']}" for r in notes) + "."]
-    return "\n".join(lines) + "\n"
+    return "\n".join(lines + targets(rows, slopes)) + "\n"
+
+
+def targets(rows: list[dict], slopes: dict) -> list[str]:
+    """The issue's targets, each with the figure measured and whether it is met (lines of markdown)."""
+    lines = ["", "Targets:"]
+    over = [f"{stage} ({sweep}, {slope:.2f})" for (sweep, stage), slope in slopes.items()
+            if np.isfinite(slope) and slope > EXPONENT_TARGET and stage not in ("sampling+repulsion", "selection+meshing")]
+    lines.append(f"- every stage's exponent <= {EXPONENT_TARGET}: " + (f"missed by {', '.join(over)}" if over else "met"))
+    size, seconds, gap = STAGE_TARGET
+    stage = [r for r in rows if r["stage"] == "skeleton stage" and r["size"] == size]
+    selection = [r for r in rows if r["stage"] == "selection" and r["size"] == size]
+    if stage and selection:
+        measured_gap = float(selection[0]["note"].split("gap ")[1].split(",")[0])
+        met = stage[0]["seconds"] <= seconds and measured_gap <= gap
+        lines.append(f"- skeleton stage at {size:,} samples <= {seconds:g} s with a gap <= {gap:.0%}: "
+                     f"{stage[0]['seconds']:.1f} s, gap {measured_gap:.3g} ({'met' if met else 'missed'})")
+    fits = [r for r in rows if r["sweep"] == "inputs" and r["stage"] in ("loading", "normalisation", "fit")]
+    if fits:
+        largest = max(r["size"] for r in fits)
+        peak = max(r["peak_mb"] for r in fits if r["size"] == largest)
+        lines.append(f"- a {largest:,}-point cloud loads and fits within {MEMORY_TARGET_MB:.0f} MB: peak {peak:.0f} MB "
+                     f"({'met' if peak <= MEMORY_TARGET_MB else 'missed'})")
+    return lines
 
 
 def plot(path: Path, rows: list[dict], slopes: dict) -> None:

@@ -43,3 +43,16 @@ def test_the_meter_times_a_stage_and_sees_its_memory(bench_scale):
     row = meter.rows[0]
     assert block.nbytes == 64 * 2**20 and row["seconds"] > 0
     assert row["growth_mb"] >= 32 and row["peak_mb"] >= row["growth_mb"]
+
+
+def test_the_targets_say_met_or_missed_with_the_figure(bench_scale):
+    rows = [{"sweep": "samples", "size": n, "stage": "tracing", "seconds": 1e-4 * n, "peak_mb": 200.0} for n in
+            (10_000, 40_000)]
+    rows += [{"sweep": "samples", "size": 40_000, "stage": "skeleton stage", "seconds": 25.0, "peak_mb": 500.0},
+             {"sweep": "samples", "size": 40_000, "stage": "selection", "seconds": 2.0, "peak_mb": 500.0,
+              "note": "679 candidates, MILP Optimal, gap 0.002, 0 uncovered"},
+             {"sweep": "inputs", "size": 1_000_000, "stage": "fit", "seconds": 20.0, "peak_mb": 5000.0}]
+    lines = bench_scale.targets(rows, bench_scale.exponents(rows))
+    assert "- every stage's exponent <= 1.2: met" in lines
+    assert "- skeleton stage at 40,000 samples <= 30 s with a gap <= 1%: 25.0 s, gap 0.002 (met)" in lines
+    assert "- a 1,000,000-point cloud loads and fits within 4096 MB: peak 5000 MB (missed)" in lines
