@@ -345,7 +345,7 @@ def merge_candidates(candidates: Candidates, merge_radius: float) -> Candidates:
     Cost: one ``cKDTree`` and one ball query per kept candidate (O(n log n + kept * ball)); a
     candidate is in the balls of a bounded number of kept ones, which lie ``merge_radius`` apart.
     Listing every close pair instead costs O(pairs), quadratic where the candidates crowd a
-    skeleton curve (40 000 samples of a torus: 1.4 s against 0.05 s).
+    skeleton curve (40 000 candidates on a torus, load 8: 3.6 s against 0.07 s).
 
     Parameters
     ----------

@@ -271,7 +271,7 @@ def nearest_neighbours(points: np.ndarray, neighbours: int) -> np.ndarray:
 
 #: Cell side of :func:`grid_neighbours`' grid, in median distances from a sample to its ``K``-th
 #: nearest one: the 27 cells around a sample then hold its ``K`` nearest for all but the
-#: isolated ones, and about 60 samples of a surface.
+#: isolated ones, and a few dozen samples of a surface.
 GRID_CELL = 2.0
 
 #: Most cells along an axis of the grid, so that a cell's key fits in 32 bits.
