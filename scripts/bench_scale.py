@@ -11,7 +11,7 @@ Two sweeps on the analytic torus (:func:`drskel.io.demo.torus_cloud`):
   skeleton stage by stage with M surface samples: sampling (Newton projection), repulsion, tracing,
   merging, the medial test, the selection (with the MILP's status and gap), meshing and the exports.
 
-Each stage's wall time and peak resident memory (RSS sampled every 5 ms by a thread: the process'
+Each stage's wall time (the least of 5 runs for a stage under 50 ms) and peak resident memory (RSS sampled every 5 ms by a thread: the process'
 peak during the stage, and its growth over the stage's start) go to ``scale.csv``; the fitted
 exponent of each stage (the slope of log time against log size) and the targets to ``scale.md``;
 a log-log plot to ``scale.png``. The repulsion's time is that of sampling with repulsion less
@@ -40,6 +40,9 @@ QUICK_SAMPLES = (1_000, 2_000, 4_000)
 QUICK_POINTS = (5_000, 20_000, 80_000)
 COLUMNS = ("sweep", "size", "stage", "seconds", "peak_mb", "growth_mb", "note")
 EXPONENT_TARGET = 1.2
+#: Stages faster than this many seconds are timed as the least of REPEATS runs.
+REPEAT_BELOW = 0.05
+REPEATS = 5
 #: The issue's targets on 2 cores: the whole skeleton stage at this many samples within this many seconds
 #: and selection gap, and the largest input's fit within this peak memory.
 STAGE_TARGET = (40_000, 30.0, 0.01)
@@ -72,11 +75,18 @@ class Meter:
             time.sleep(self.interval)
 
     def stage(self, sweep: str, size: int, stage: str, function, *args, note: str = "", **kwargs):
+        """Run ``function`` (a pure stage) and record its time; one under ``REPEAT_BELOW`` seconds runs
+        ``REPEATS`` times and its least time counts (a single run of a few ms is mostly the machine's noise)."""
         start = rss()
         self.peak = start
         tic = time.perf_counter()
         result = function(*args, **kwargs)
         seconds = time.perf_counter() - tic
+        if seconds < REPEAT_BELOW:
+            for _ in range(REPEATS - 1):
+                tic = time.perf_counter()
+                function(*args, **kwargs)
+                seconds = min(seconds, time.perf_counter() - tic)
         peak = max(self.peak, rss())
         self.rows.append({"sweep": sweep, "size": size, "stage": stage, "seconds": seconds, "peak_mb": peak / 2**20,
                           "growth_mb": (peak - start) / 2**20, "note": note})
