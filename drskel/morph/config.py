@@ -6,6 +6,9 @@ Sources of the constants, cited once:
          1e4, Neumann 10, eikonal 1; the adaptive divergence beta(f) = 1 - exp(-0.1 f^2); Adam at 5e-5.
   [NISE] Novello et al., "Neural implicit surface evolution", ICCV 2023: V = -(g1 - f) grad f / |grad f|.
   [SIREN] Sitzmann et al. 2020: sine networks, omega0 = 30.
+  [BB]   Benamou & Brenier, "A computational fluid mechanics solution to the Monge-Kantorovich mass transfer
+         problem", Numer. Math. 2000: the motion of least kinetic energy int int |V|^2 dx dt is the constant-speed
+         geodesic (for a translated shape, the rigid translation at constant speed).
 """
 
 from __future__ import annotations
@@ -54,6 +57,8 @@ class MorphConfig:
     w_dirichlet: float = option(1e4, "weight of mean (f - g_i)^2 at t = i, box and surface points [VPM]")
     w_neumann: float = option(10.0, "weight of mean 1 - cos(grad f, grad g_i) at t = i [VPM]")
     w_eikonal: float = option(1.0, "weight of mean (|grad f| - 1)^2 over space-time [VPM]")
+    w_kinetic: float = option(0.0, "weight of mean |V|^2 over space-time, the flow's kinetic energy [BB] (not in "
+                              "[VPM]): prefers the constant-speed, least-deforming motion")
     # --- schedule
     pretrain_steps: int = option(200, "steps fitting f(., t) = g0 for every t before the morph (the warm start)")
     steps: int = option(3000, "Adam steps of the morph (the benchmark's schedule: docs/morph.md)")
@@ -85,6 +90,7 @@ class MorphConfig:
         for name in ("lr", "lr_final", "velocity_lr_factor", "omega0", "velocity_omega0", "near_sigma", "volume_tolerance"):
             if not getattr(self, name) > 0:
                 raise InputError(f"{name}: expected a positive number, got {getattr(self, name)!r}")
-        for name in ("shell", "beta", "w_lse", "w_dirichlet", "w_neumann", "w_eikonal"):
+        for name in ("shell", "beta", "w_lse", "w_dirichlet", "w_neumann", "w_eikonal",
+                     "w_kinetic"):
             if not getattr(self, name) >= 0:
                 raise InputError(f"{name}: expected a number >= 0, got {getattr(self, name)!r}")

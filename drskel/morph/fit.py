@@ -188,9 +188,10 @@ def morph_loss(config: MorphConfig, dim: int, f_spec, v_spec, f_flat, v_flat, ba
         "dirichlet": losses.dirichlet(ends.value, batch.ge),
         "neumann": losses.neumann(ends.grad_columns, batch.grad_ge),
         "eikonal": losses.eikonal(st.grad_columns),
+        "kinetic": losses.kinetic(V),
     }
     weights = {"lse": config.w_lse, "dirichlet": config.w_dirichlet, "neumann": config.w_neumann,
-               "eikonal": config.w_eikonal}
+               "eikonal": config.w_eikonal, "kinetic": config.w_kinetic}
     total = sum(dr.opaque(T, weights[name]) * term for name, term in terms.items())
     return total, terms
 

@@ -4,14 +4,16 @@
 * :func:`level_set`: mean (d_t f + <grad f, V>)^2 over space-time (the level-set equation: S_t moves with V);
 * :func:`dirichlet`: mean (f(x, i) - g_i(x))^2 at t = i, box and surface points;
 * :func:`neumann`: mean 1 - cos(grad f(x, i), grad g_i(x)) at t = i;
-* :func:`eikonal`: mean (|grad f| - 1)^2 over space-time.
+* :func:`eikonal`: mean (|grad f| - 1)^2 over space-time;
+* :func:`kinetic`: mean |V|^2 over space-time (the kinetic energy of the flow [BB]: among the flows that carry
+  S0 onto S1 it prefers the constant-speed, least-deforming one, e.g. the rigid motion of a translation).
 """
 
 from __future__ import annotations
 
 import drjit as dr
 
-TERMS = ("lse", "dirichlet", "neumann", "eikonal")
+TERMS = ("lse", "dirichlet", "neumann", "eikonal", "kinetic")
 
 _TINY = 1e-20
 
@@ -45,3 +47,8 @@ def eikonal(grad_columns):
     """mean (|grad f| - 1)^2."""
     r = dr.sqrt(dr.maximum(sum(g * g for g in grad_columns), _TINY)) - 1.0
     return dr.mean(r * r)
+
+
+def kinetic(V):
+    """mean |V|^2."""
+    return dr.mean(sum(v * v for v in V))
