@@ -168,9 +168,13 @@ def main(argv=None) -> int:
                         help="skip the free-velocity run on the translation")
     parser.add_argument("--threads", type=int, default=1)
     parser.add_argument("--seeds", nargs="*", type=int, default=[0],
-                        help="seeds of the adaptive runs (the spread of their drift is reported)")
+                        help="seeds of the adaptive runs (the spread of their drift is reported); the other methods "
+                        "run with seed 0")
+    parser.add_argument("--nise-pairs", nargs="*", default=None,
+                        help="pairs of the nise runs (default: every pair of --pairs)")
     parser.add_argument("--steps", type=int, default=None, help="override the bench's morph steps")
-    parser.add_argument("--evaluate-only", action="store_true", help="evaluate the runs already in --out")
+    parser.add_argument("--evaluate-only", action="store_true",
+                        help="evaluate the runs already in --out (training only the missing ones)")
     parser.add_argument("--step-ratio", type=Path, default=None, metavar="PYTHON",
                         help="also time our training step against scripts/torch_morph_step.py run by this Python "
                         "(a side environment with PyTorch), alternating, and write step_ratio.json")
@@ -185,7 +189,8 @@ def main(argv=None) -> int:
     if args.step_ratio is not None:
         step_ratio(args.out, args.step_ratio, args.threads)
     shapes = pairs(default_font())
-    runs = [(p, m) for m in args.methods for p in args.pairs if p in shapes]
+    runs = [(p, m) for m in args.methods for p in args.pairs if p in shapes
+            and (m != "adaptive" or 0 in args.seeds) and (m != "nise" or args.nise_pairs is None or p in args.nise_pairs)]
     if args.free_on_translation and "translation" in args.pairs:
         runs.append(("translation", "free"))
     # the comparisons first: adaptive everywhere, then nise on the ellipse and free on the translation

@@ -315,6 +315,17 @@ def test_bad_options_exit_2_with_one_message(tmp_path, capsys, args, message):
     assert message in err and err.count("error:") == 1
 
 
+def test_warmup_ramps_the_cosine_rate_linearly():
+    from drskel.nn.schedules import cosine_lr
+
+    plain = [cosine_lr(k, 100, 1e-3, 1e-5) for k in range(100)]
+    ramped = [cosine_lr(k, 100, 1e-3, 1e-5, warmup=10) for k in range(100)]
+    assert np.allclose(ramped[:10], [plain[k] * (k + 1) / 10 for k in range(10)], rtol=1e-15)
+    assert ramped[10:] == plain[10:] and plain[0] == 1e-3 and plain[-1] == 1e-5
+    with pytest.raises(InputError, match="warmup"):
+        MorphConfig(warmup=-1)
+
+
 def tiny_config(**overrides):
     settings = dict(width=16, depth=2, velocity_width=16, velocity_depth=2, batch=256, batch_ends=64, batch_surface=32,
                     pretrain_steps=4, steps=8)

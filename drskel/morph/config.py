@@ -61,9 +61,16 @@ class MorphConfig:
                               "[VPM]): prefers the constant-speed, least-deforming motion")
     # --- schedule
     pretrain_steps: int = option(200, "steps fitting f(., t) = g0 for every t before the morph (the warm start)")
+    pretrain_lr: float = option(
+        1.5e-3, "Adam learning rate of the warm start at its start, cosine decay to pretrain_lr_final")
+    pretrain_lr_final: float = option(5e-4, "learning rate of the warm start at its last step")
     steps: int = option(3000, "Adam steps of the morph (the benchmark's schedule: docs/morph.md)")
     lr: float = option(5e-4, "Adam learning rate of f at the start [VPM: 5e-5 for both networks]")
     lr_final: float = option(1e-5, "learning rate at the last step (cosine decay)")
+    warmup: int = option(
+        0, "ramp the morph's learning rates up linearly over this many first steps (0: none). At the full rate, "
+        "Adam's sign-like first update undoes the warm start (the 'L' glyph's IoU with g0 fell from 0.97 to 0.69 in "
+        "one step), but a 200-step ramp did not improve the morph after 1000 steps (docs/morph.md), so it is off")
     velocity_lr_factor: float = option(
         10.0, "the velocity network's learning rate is this times f's: it starts near 0 and must reach the speed "
         "of the motion (a translation by 0.8 needs |V| = 0.8) while f only adjusts")
@@ -82,12 +89,13 @@ class MorphConfig:
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or value < 1:
                 raise InputError(f"{name}: expected a positive integer, got {value!r}")
-        if self.pretrain_steps < 0:
-            raise InputError(f"pretrain_steps: expected >= 0, got {self.pretrain_steps}")
+        if self.pretrain_steps < 0 or self.warmup < 0:
+            raise InputError(f"pretrain_steps, warmup: expected >= 0, got {self.pretrain_steps}, {self.warmup}")
         for name in ("near_fraction", "ends_near_fraction"):
             if not 0.0 <= getattr(self, name) <= 1.0:
                 raise InputError(f"{name}: expected a value in [0, 1], got {getattr(self, name)}")
-        for name in ("lr", "lr_final", "velocity_lr_factor", "omega0", "velocity_omega0", "near_sigma", "volume_tolerance"):
+        for name in ("lr", "lr_final", "pretrain_lr", "pretrain_lr_final", "velocity_lr_factor", "omega0",
+                     "velocity_omega0", "near_sigma", "volume_tolerance"):
             if not getattr(self, name) > 0:
                 raise InputError(f"{name}: expected a positive number, got {getattr(self, name)!r}")
         for name in ("shell", "beta", "w_lse", "w_dirichlet", "w_neumann", "w_eikonal",

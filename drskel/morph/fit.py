@@ -266,7 +266,7 @@ def fit_morph(g0, g1, config: MorphConfig, callback: Callable | None = None, res
             result = run_adam(
                 {"f": f0},
                 lambda step, params, rng: pretrain_loss(config, f_spec, params["f"], draw_pretrain_batch(pools, config, rng)),
-                config.pretrain_steps, lambda step: cosine_lr(step, config.pretrain_steps, config.lr * 3, config.lr),
+                config.pretrain_steps, lambda step: cosine_lr(step, config.pretrain_steps, config.pretrain_lr, config.pretrain_lr_final),
                 PRETRAIN_TERMS, rng, callback=pretrain_callback, resume=pre_resume,
                 meta={**meta, "phase": "pretrain"}, stop=stop, hint="lower --lr or check the shapes")
             pre_history, pre_seconds = result.history, result.seconds
@@ -286,7 +286,7 @@ def fit_morph(g0, g1, config: MorphConfig, callback: Callable | None = None, res
         return morph_loss(config, dim, f_spec, v_spec, params["f"], params.get("v"), batch)
 
     def rates(step):
-        lr = cosine_lr(step, config.steps, config.lr, config.lr_final)
+        lr = cosine_lr(step, config.steps, config.lr, config.lr_final, config.warmup)
         return {name: lr * (config.velocity_lr_factor if name == "v" else 1.0) for name in buffers}
 
     result = run_adam(buffers, step_loss, config.steps, rates,
