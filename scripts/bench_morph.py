@@ -46,6 +46,9 @@ BENCH_3D = dict(width=64, batch=4096, batch_ends=1024, batch_surface=512, pretra
                 lr_final=1e-5)
 
 
+PAIRS_3D = ("sphere_translation", "cube_rotation", "cylinder_torus")
+
+
 def glyph(char: str, font: Path):
     from drskel.io.outlines import font_outline
 
@@ -274,9 +277,11 @@ def markdown(rows) -> str:
             value, met = cells.get((pair, method, metric), ("—", ""))
             row.append(f"{value} {'✓' if met == 'met' else '✗' if met == 'missed' else ''}".strip())
         lines.append(f"| {pair} | {method} | " + " | ".join(row) + " |")
-    targets = {r[2]: r[4] for r in rows if r[4]}
     lines.append("")
-    lines.append("Targets (2D): " + ", ".join(f"{name} {target}" for name, target in targets.items()) + ".")
+    for dim in ("2D", "3D"):
+        targets = {r[2]: r[4] for r in rows if r[4] and ("3D" if r[0] in PAIRS_3D else "2D") == dim}
+        if targets:
+            lines.append(f"Targets ({dim}): " + ", ".join(f"{name} {target}" for name, target in targets.items()) + ".")
     return "\n".join(lines) + "\n"
 
 
