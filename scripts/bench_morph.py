@@ -46,6 +46,9 @@ BENCH_3D = dict(width=64, batch=4096, batch_ends=1024, batch_surface=512, pretra
                 lr_final=1e-5)
 
 
+PAIRS_3D = ("sphere_translation", "cube_rotation", "cylinder_torus")
+
+
 def glyph(char: str, font: Path):
     from drskel.io.outlines import font_outline
 
@@ -168,9 +171,13 @@ def main(argv=None) -> int:
                         help="skip the free-velocity run on the translation")
     parser.add_argument("--threads", type=int, default=1)
     parser.add_argument("--seeds", nargs="*", type=int, default=[0],
-                        help="seeds of the adaptive runs (the spread of their drift is reported)")
+                        help="seeds of the adaptive runs (the spread of their drift is reported); the other methods "
+                        "run with seed 0")
+    parser.add_argument("--nise-pairs", nargs="*", default=None,
+                        help="pairs of the nise runs (default: every pair of --pairs)")
     parser.add_argument("--steps", type=int, default=None, help="override the bench's morph steps")
-    parser.add_argument("--evaluate-only", action="store_true", help="evaluate the runs already in --out")
+    parser.add_argument("--evaluate-only", action="store_true",
+                        help="evaluate the runs already in --out (training only the missing ones)")
     parser.add_argument("--step-ratio", type=Path, default=None, metavar="PYTHON",
                         help="also time our training step against scripts/torch_morph_step.py run by this Python "
                         "(a side environment with PyTorch), alternating, and write step_ratio.json")
@@ -185,7 +192,8 @@ def main(argv=None) -> int:
     if args.step_ratio is not None:
         step_ratio(args.out, args.step_ratio, args.threads)
     shapes = pairs(default_font())
-    runs = [(p, m) for m in args.methods for p in args.pairs if p in shapes]
+    runs = [(p, m) for m in args.methods for p in args.pairs if p in shapes
+            and (m != "adaptive" or 0 in args.seeds) and (m != "nise" or args.nise_pairs is None or p in args.nise_pairs)]
     if args.free_on_translation and "translation" in args.pairs:
         runs.append(("translation", "free"))
     # the comparisons first: adaptive everywhere, then nise on the ellipse and free on the translation
@@ -269,9 +277,11 @@ def markdown(rows) -> str:
             value, met = cells.get((pair, method, metric), ("—", ""))
             row.append(f"{value} {'✓' if met == 'met' else '✗' if met == 'missed' else ''}".strip())
         lines.append(f"| {pair} | {method} | " + " | ".join(row) + " |")
-    targets = {r[2]: r[4] for r in rows if r[4]}
     lines.append("")
-    lines.append("Targets (2D): " + ", ".join(f"{name} {target}" for name, target in targets.items()) + ".")
+    for dim in ("2D", "3D"):
+        targets = {r[2]: r[4] for r in rows if r[4] and ("3D" if r[0] in PAIRS_3D else "2D") == dim}
+        if targets:
+            lines.append(f"Targets ({dim}): " + ", ".join(f"{name} {target}" for name, target in targets.items()) + ".")
     return "\n".join(lines) + "\n"
 
 
