@@ -138,6 +138,22 @@ class SkeletonConfig:
         "remove the skeleton's ends that run into corners: end balls whose covered samples' normals span less "
         "than this many degrees, repeatedly along the spur (the theta of the theta-medial axis; 0: off)",
     )
+    collapse_tubes: float = option(
+        0.0,
+        "3D: collapse the skeleton's triangles on tubes into chains of edges -- triangles whose balls' covered "
+        "normals n have a mean (n.t)^2 below this with the triangle's normal t (a slab's sheet ~1, a tube's sliver "
+        "~0.5; 0.75 separates them; 0: off)",
+    )
+    ligature: float = option(
+        0.0,
+        "remove the skeleton's end balls that add no shape: every sample an end ball covers is also within another "
+        "ball dilated by this many delta (repeatedly along the spur; 0: off)",
+    )
+    extend_ends: bool = option(
+        False,
+        "extend each end of the skeleton to the farthest candidate ahead of it within its dilated ball: the "
+        "minimal cover stops a tube's skeleton up to delta short of the end of its medial axis",
+    )
     support_distance: float = option(
         0.0,
         "skip the pieces of the zero level set that no input point is this close to (unit-box lengths): ghost "
@@ -158,6 +174,10 @@ class SkeletonConfig:
             raise InputError(f"medial_angle: expected degrees in [0, 180] (0 turns it off), got {self.medial_angle}")
         if not 0 <= self.prune_angle <= 180:
             raise InputError(f"prune_angle: expected degrees in [0, 180] (0 turns it off), got {self.prune_angle}")
+        if not 0 <= self.collapse_tubes <= 1:
+            raise InputError(f"collapse_tubes: expected a flatness in [0, 1] (0 turns it off), got {self.collapse_tubes}")
+        if not self.ligature >= 0:
+            raise InputError(f"ligature: expected a number of deltas >= 0 (0 turns it off), got {self.ligature}")
         if not self.support_distance >= 0:
             raise InputError(f"support_distance: expected a length >= 0 (0 turns it off), got {self.support_distance}")
         if self.time_limit <= 0:

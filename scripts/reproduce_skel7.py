@@ -93,22 +93,8 @@ def truth_points() -> np.ndarray:
 
 def clean_cloud(count: int = CLEAN_COUNT):
     """``count`` area-uniform points with exact normals on the shape's surface (see the protocol)."""
-    from drskel.fields.analytic import evaluate
-    from drskel.io.clouds import PointCloud
-    from drskel.skeleton.samples import project, unit_normals
-
-    mesh, sdf = ground_truth(), shape_sdf()
-    lo = (mesh.vertices - mesh.radii[:, None]).min(axis=0) - SHELL
-    hi = (mesh.vertices + mesh.radii[:, None]).max(axis=0) + SHELL
-    rng = np.random.default_rng(0)
-    shell = []
-    while sum(len(chunk) for chunk in shell) < 2 * count:
-        drawn = rng.uniform(lo, hi, (1_000_000, 3))
-        shell.append(drawn[np.abs(evaluate(sdf, drawn)[0]) < SHELL])
-    projection = project(sdf, np.concatenate(shell), (float(lo.min()) - 1, float(hi.max()) + 1), 16, 1e-6)
-    points, normals = projection.points[projection.kept], unit_normals(projection.grad[projection.kept])
-    pick = np.random.default_rng(0).choice(len(points), count, replace=False)
-    return PointCloud(points[pick], normals[pick], source="skel7 clean")
+    mesh = ground_truth()
+    return tables.surface_cloud(shape_sdf(), mesh.vertices, mesh.radii, count, SHELL, "skel7 clean")
 
 
 def variant(clean, name: str):

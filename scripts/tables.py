@@ -105,6 +105,32 @@ class Table:
     fields: Path | None = None  # the fit cache: each fit's field is kept here and reused (see cached_fit)
 
 
+def surface_cloud(sdf, centers, radii, count: int, shell: float, source: str, seed: int = 0):
+    """``count`` area-uniform points with exact normals on the zero level set of an exact ``sdf``.
+
+    Points drawn uniformly (``seed``) in the bounding box of the balls (``centers`` (n, 3), ``radii`` (n,))
+    widened by ``shell``, those within ``shell`` of the surface kept (a thin shell, whose volume is
+    proportional to the area it covers) and Newton-projected onto it, then ``count`` of them drawn
+    (``seed``). (Projecting points from the whole box instead favours convex parts.)
+    """
+    from drskel.fields.analytic import evaluate
+    from drskel.io.clouds import PointCloud
+    from drskel.skeleton.samples import project, unit_normals
+
+    centers, radii = np.asarray(centers, float), np.asarray(radii, float)
+    lo = (centers - radii[:, None]).min(axis=0) - shell
+    hi = (centers + radii[:, None]).max(axis=0) + shell
+    rng = np.random.default_rng(seed)
+    kept = []
+    while sum(len(chunk) for chunk in kept) < 2 * count:
+        drawn = rng.uniform(lo, hi, (1_000_000, 3))
+        kept.append(drawn[np.abs(evaluate(sdf, drawn)[0]) < shell])
+    projection = project(sdf, np.concatenate(kept), (float(lo.min()) - 1, float(hi.max()) + 1), 16, 1e-6)
+    points, normals = projection.points[projection.kept], unit_normals(projection.grad[projection.kept])
+    pick = np.random.default_rng(seed).choice(len(points), count, replace=False)
+    return PointCloud(points[pick], normals[pick], source=source)
+
+
 def _distances(points: np.ndarray, truth: np.ndarray, diagonal: float, prefix: str) -> dict:
     from drskel.eval import metrics
 
@@ -197,6 +223,16 @@ def _run_group(table: Table, row: Row, methods: tuple, render_dir: Path | None) 
     return records
 
 
+def fit_path(fields: Path | None, table: str, row: Row, unit_cloud, fit_config) -> Path | None:
+    """Where :func:`cached_fit` keeps the fit of ``unit_cloud`` (``None`` without a cache folder)."""
+    if fields is None:
+        return None
+    digest = hashlib.sha1(json.dumps(dataclasses.asdict(fit_config), sort_keys=True, default=str).encode())
+    for array in (unit_cloud.points, unit_cloud.normals):
+        digest.update(np.ascontiguousarray(array, np.float64).tobytes())
+    return Path(fields) / f"{table}_{row.name}_{digest.hexdigest()[:16]}.npz"
+
+
 def cached_fit(fields: Path | None, table: str, row: Row, unit_cloud, fit_config, normalization):
     """The fitted field of ``unit_cloud``: ``(field, fit seconds, whether it came from the cache)``.
 
@@ -209,12 +245,8 @@ def cached_fit(fields: Path | None, table: str, row: Row, unit_cloud, fit_config
     from drskel.fields.neural import load_field
     from drskel.fit.train import fit_field
 
-    path = None
-    if fields is not None:
-        digest = hashlib.sha1(json.dumps(dataclasses.asdict(fit_config), sort_keys=True, default=str).encode())
-        for array in (unit_cloud.points, unit_cloud.normals):
-            digest.update(np.ascontiguousarray(array, np.float64).tobytes())
-        path = Path(fields) / f"{table}_{row.name}_{digest.hexdigest()[:16]}.npz"
+    path = fit_path(fields, table, row, unit_cloud, fit_config)
+    if path is not None:
         if path.exists():
             with np.load(path, allow_pickle=False) as data:
                 seconds = float(json.loads(str(data["meta"]))["fit_seconds"])

@@ -31,6 +31,8 @@ from drskel.skeleton.candidates import (
     trace_candidates,
     voronoi_pole_candidates,
 )
+from drskel.skeleton.cleanup import extend_ends, prune_ligatures
+from drskel.skeleton.curves import collapse_tubes
 from drskel.skeleton.meshing import (
     SkeletalMesh,
     closed_skeletal_mesh,
@@ -64,7 +66,9 @@ class Skeleton:
     mesh : SkeletalMesh
         The skeletal mesh: the selected balls (vertices, radii, edges, triangles) in the order
         of ``selection.indices``, then the candidates added to join its pieces (``connect``),
-        less the end balls pruned from corners (``prune_angle``).
+        less the end balls pruned from corners (``prune_angle``) and the ligatures (``ligature``); in 3D with
+        ``collapse_tubes``, the triangles on tubes collapsed into edges; with ``extend_ends``, the candidates
+        that extend its ends appended.
     delta : float
         The coverage dilation used.
     bridged : numpy.ndarray, shape (M,), bool
@@ -73,10 +77,12 @@ class Skeleton:
     timings : dict
         Wall seconds per stage.
     pruned : int
-        Balls removed from the skeleton's ends as corner spurs (``prune_angle``).
+        Balls removed from the skeleton's ends as corner spurs (``prune_angle``) or ligatures (``ligature``).
     unsupported : int
         Surface samples skipped as pieces of the zero level set away from the input
         (``support_distance``); they are not in ``samples``.
+    collapsed : int
+        Tube triangles collapsed into edges (``collapse_tubes``).
     """
 
     samples: SurfaceSamples
@@ -88,6 +94,7 @@ class Skeleton:
     timings: dict
     pruned: int = 0
     unsupported: int = 0
+    collapsed: int = 0
 
     @property
     def betti(self) -> tuple[int, int]:
@@ -197,16 +204,25 @@ def skeleton_from_candidates(
     if config.connect:
         mesh, _ = _timed(timings, "connecting", connect_components, mesh, candidates.points, candidates.radius, chosen,
                          sdf, delta, config.closing)
+    collapsed = 0
+    if config.collapse_tubes > 0 and mesh.dim == 3:  # before the end tests: a tube's end is then an edge's end
+        mesh, collapsed = _timed(timings, "collapsing", collapse_tubes, mesh, samples.points, samples.normals, delta,
+                                 config.collapse_tubes)
     pruned = 0
     if config.prune_angle > 0:
         mesh, pruned = _timed(timings, "pruning", prune_corner_spurs, mesh, samples.points, samples.normals, delta,
                               config.prune_angle)
+    if config.ligature > 0:
+        mesh, ligatures = _timed(timings, "ligatures", prune_ligatures, mesh, samples.points, delta, config.ligature)
+        pruned += ligatures
+    if config.extend_ends:  # last: the ends that the tests above kept
+        mesh, _ = _timed(timings, "extending", extend_ends, mesh, candidates.points, candidates.radius, delta)
     log.info(
         "skeleton: %d samples (%d bridged), %d candidates, %d balls (%d pruned), %d edges, %d triangles (%.2f s)",
         len(samples), np.count_nonzero(bridged), len(candidates), len(mesh.vertices), pruned, len(mesh.edges),
         len(mesh.triangles), sum(timings.values()),
     )
-    return Skeleton(samples, candidates, selection, mesh, delta, bridged, timings, pruned)
+    return Skeleton(samples, candidates, selection, mesh, delta, bridged, timings, pruned, collapsed=collapsed)
 
 
 def coverage_axis(points, normals, config: SkeletonConfig = SkeletonConfig()) -> Skeleton:

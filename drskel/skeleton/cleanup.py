@@ -1,0 +1,167 @@
+"""Clean-up of a skeleton's ends: the balls that add no shape.
+
+A minimal cover needs a ball for every few samples that the others' dilated balls miss: around a junction
+(the concave creases where tubes meet) and at a tube's end cap it puts small balls off the axis, and the
+triangulation ties them to the skeleton by an edge -- short spurs that decide the Hausdorff distance. Such a
+ball is a *ligature*: every sample it covers is also near another ball (within that ball's radius plus a few
+deltas), so removing it changes the shape the skeleton describes by no more than that. :func:`prune_ligatures`
+removes them from the ends, repeatedly along a spur, as :func:`drskel.skeleton.meshing.prune_corner_spurs`
+does with the theta test.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from drskel.errors import InputError
+from drskel.skeleton.meshing import SkeletalMesh
+from drskel.skeleton.selection import coverage_matrix
+from drskel.validate import as_points, check_delta
+
+
+def prune_ligatures(mesh: SkeletalMesh, samples, delta: float, dilation: float) -> tuple[SkeletalMesh, int]:
+    """Remove the end balls whose covered samples all lie within other balls dilated by ``dilation * delta``.
+
+    An end is a vertex of degree one in no triangle, hanging from a vertex that keeps another edge (so the
+    number of components and loops stays). It covers the samples within ``r + delta`` of its centre; it is
+    removed when each of them is within ``r_u + dilation * delta`` of some other kept ball ``u``, and the
+    test repeats on the vertex it hung from. A ball covering no sample is kept.
+
+    Parameters
+    ----------
+    mesh : SkeletalMesh
+    samples : array_like, shape (M, dim)
+        The surface samples, in the mesh's frame.
+    delta : float
+        The coverage dilation.
+    dilation : float
+        Multiple (> 0) of ``delta`` by which the other balls are dilated.
+
+    Returns
+    -------
+    (SkeletalMesh, int)
+        The pruned mesh (kept vertices in their order) and the number of vertices removed.
+    """
+    samples = as_points(samples, "samples", mesh.dim)
+    delta = check_delta(delta)
+    if not dilation > 0:
+        raise InputError(f"dilation: expected a positive multiple of delta, got {dilation!r}")
+    n = len(mesh.vertices)
+    if n < 2:
+        return mesh, 0
+    own = coverage_matrix(samples, mesh.vertices, mesh.radii, delta).tocsc()
+    wide = coverage_matrix(samples, mesh.vertices, mesh.radii, dilation * delta)
+    near = np.asarray(wide.sum(axis=1)).ravel()  # per sample: kept balls whose wide ball holds it
+    wide = wide.tocsc()
+    neighbours = [set() for _ in range(n)]
+    for a, b in mesh.edges.tolist():
+        neighbours[a].add(b)
+        neighbours[b].add(a)
+    in_triangle = np.zeros(n, dtype=bool)
+    in_triangle[mesh.triangles.ravel()] = True
+
+    def column(matrix, vertex: int) -> np.ndarray:
+        return matrix.indices[matrix.indptr[vertex]:matrix.indptr[vertex + 1]]
+
+    def prunable(vertex: int) -> bool:
+        if in_triangle[vertex] or len(neighbours[vertex]) != 1:
+            return False
+        (neighbour,) = neighbours[vertex]
+        covered = column(own, vertex)
+        if len(neighbours[neighbour]) < 2 or len(covered) == 0:
+            return False
+        # Other kept balls near each covered sample: all of them, less this one where its wide ball holds it.
+        return bool((near[covered] - np.isin(covered, column(wide, vertex)) >= 1).all())
+
+    kept = np.ones(n, dtype=bool)
+    stack = [v for v in range(n) if prunable(v)][::-1]
+    while stack:
+        vertex = stack.pop()
+        if not kept[vertex] or not prunable(vertex):
+            continue
+        (neighbour,) = neighbours[vertex]
+        neighbours[neighbour].discard(vertex)
+        neighbours[vertex].clear()
+        kept[vertex] = False
+        near[column(wide, vertex)] -= 1
+        stack.append(neighbour)
+    removed = int(n - kept.sum())
+    if removed == 0:
+        return mesh, 0
+    index = np.cumsum(kept) - 1
+    edges = mesh.edges[kept[mesh.edges].all(axis=1)]
+    return SkeletalMesh(vertices=mesh.vertices[kept], radii=mesh.radii[kept], edges=index[edges],
+                        triangles=index[mesh.triangles]), removed
+
+
+#: An end is extended only by a candidate at least this fraction of delta beyond it (less is the cover's jitter).
+EXTENSION_MIN = 0.25
+#: Extensions per end: each goes at most the end ball's dilated radius.
+EXTENSION_STEPS = 2
+
+
+def extend_ends(mesh: SkeletalMesh, points, radii, delta: float) -> tuple[SkeletalMesh, int]:
+    """Extend each end of the skeleton to the farthest candidate ahead of it within its dilated ball.
+
+    A minimal cover ends a tube with a ball that covers the end cap within ``r + delta``, so its centre may sit
+    up to ``delta`` short of where the medial axis ends (the centre of the cap's ball); the candidates, traced
+    from every cap sample, reach that point. For an end ``e`` (degree one, in no triangle) hanging from ``p``,
+    the candidate ``c`` within ``r_e + delta`` of ``e`` that goes farthest along ``e - p`` is added, with the
+    edge ``e c``, when it goes at least ``EXTENSION_MIN * delta`` beyond ``e``; repeated ``EXTENSION_STEPS``
+    times. The segment stays in ``e``'s dilated ball.
+
+    Parameters
+    ----------
+    mesh : SkeletalMesh
+    points : array_like, shape (K, dim)
+        Candidate centres (the mesh's frame).
+    radii : array_like, shape (K,)
+        Their radii.
+    delta : float
+        The coverage dilation.
+
+    Returns
+    -------
+    (SkeletalMesh, int)
+        The mesh with the new vertices appended, and the number of vertices added.
+    """
+    from scipy.spatial import cKDTree
+
+    points = as_points(points, "points", mesh.dim)
+    radii = np.asarray(radii, np.float64)
+    delta = check_delta(delta)
+    if len(points) == 0 or len(mesh.vertices) < 2:
+        return mesh, 0
+    tree = cKDTree(points)
+    vertices, radii_out, edges = list(mesh.vertices), list(mesh.radii), [tuple(e) for e in mesh.edges.tolist()]
+    degree = np.bincount(mesh.edges.ravel(), minlength=len(mesh.vertices))
+    in_triangle = np.zeros(len(mesh.vertices), dtype=bool)
+    in_triangle[mesh.triangles.ravel()] = True
+    neighbour = {}
+    for a, b in mesh.edges.tolist():
+        neighbour[a], neighbour[b] = b, a
+    added = 0
+    for end in np.flatnonzero((degree == 1) & ~in_triangle).tolist():
+        previous, current = neighbour[end], end
+        for _ in range(EXTENSION_STEPS):
+            direction = vertices[current] - vertices[previous]
+            length = np.linalg.norm(direction)
+            if length == 0:
+                break
+            direction = direction / length
+            near = np.asarray(tree.query_ball_point(vertices[current], radii_out[current] + delta), dtype=np.int64)
+            if len(near) == 0:
+                break
+            ahead = (points[near] - vertices[current]) @ direction
+            best = int(np.argmax(ahead))
+            if ahead[best] < EXTENSION_MIN * delta:
+                break
+            vertices.append(points[near[best]])
+            radii_out.append(float(radii[near[best]]))
+            edges.append((current, len(vertices) - 1))
+            previous, current = current, len(vertices) - 1
+            added += 1
+    if added == 0:
+        return mesh, 0
+    return SkeletalMesh(vertices=np.asarray(vertices), radii=np.asarray(radii_out),
+                        edges=np.sort(np.asarray(edges, dtype=np.int64), axis=1), triangles=mesh.triangles), added

@@ -1,0 +1,268 @@
+"""Curve skeletons of 3D shapes: the skeletal mesh collapsed to curves where the shape is a tube.
+
+The regular triangulation (:mod:`drskel.skeleton.meshing`) ties the balls of a tube together with sliver
+triangles wherever three consecutive balls overlap; a curve-skeleton user wants the tube's axis as a chain of
+edges, its junctions and its end points, and the sheets of slab-like parts kept as triangles. What tells a
+tube from a slab is the surface the balls touch: a ball in a slab covers samples whose normals are ``+-n``,
+the slab's normal, which is the normal of its triangles; in a tube the normals go round the axis and make
+every angle with a sliver triangle's plane (:func:`triangle_flatness`).
+
+:func:`collapse_tubes` removes the tube triangles and keeps a chain through their balls (each triangle's
+longest side goes, the other two stay), then breaks the small cycles left inside the shape (a cycle whose
+centroid lies inside one of its balls bounds no hole). :func:`curve_skeleton` adds the graph's structure:
+ends, junctions (a cluster of junction balls, or one tied by a branch shorter than its radius, is one
+junction) and the sheets. :func:`graph_counts` counts branches, junctions and ends of any skeleton (the truth
+included) the same way.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import scipy.sparse
+from scipy.sparse.csgraph import connected_components
+
+from drskel.errors import InputError
+from drskel.eval.metrics import graph_structure
+from drskel.skeleton.meshing import SkeletalMesh
+from drskel.skeleton.selection import coverage_matrix
+from drskel.validate import as_points, check_delta
+
+#: A triangle whose balls' covered normals n have a mean (n . t)^2 of at least this with its unit normal t is
+#: a sheet. On a slab's triangles it is ~1 (rim samples lower it to ~0.85 at the slab's border); on a tube's
+#: slivers ~0.5 (normals all round the axis), at a junction of tubes 0.3-0.6.
+SHEET_FLATNESS = 0.75
+#: Cycle breaking stops after this many passes (each removes one edge per spurious cycle found).
+CYCLE_PASSES = 20
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class CurveSkeleton:
+    """A skeleton as curves (edges) and sheets (triangles), with its junctions and ends marked.
+
+    Attributes
+    ----------
+    mesh : SkeletalMesh
+        Vertices (n, 3) with radii, edges (the curves and the sheets' sides), triangles (the sheets only).
+    kind : numpy.ndarray, shape (n,), int8
+        0 a curve vertex, 1 an end point, 2 a junction, 3 a sheet vertex (4: a sheet vertex where a curve
+        joins the sheet).
+    junctions : tuple of numpy.ndarray
+        Each junction as its vertex indices (a cluster of junction balls is one junction).
+    collapsed : int
+        Tube triangles removed.
+    """
+
+    mesh: SkeletalMesh
+    kind: np.ndarray
+    junctions: tuple
+    collapsed: int = 0
+
+    @property
+    def ends(self) -> np.ndarray:
+        return np.flatnonzero(self.kind == 1)
+
+
+KIND_NAMES = {0: "curve", 1: "end", 2: "junction", 3: "sheet", 4: "sheet_junction"}
+
+
+def _unique_edges(edges: np.ndarray) -> np.ndarray:
+    edges = np.sort(np.asarray(edges, np.int64).reshape(-1, 2), axis=1)
+    return np.unique(edges[edges[:, 0] != edges[:, 1]], axis=0)
+
+
+def _sides(triangles: np.ndarray) -> np.ndarray:
+    return np.sort(triangles[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2), axis=1)
+
+
+def triangle_flatness(mesh: SkeletalMesh, samples, normals, delta: float) -> np.ndarray:
+    """Mean ``(n . t)^2`` over the samples the triangle's three dilated balls cover, per triangle.
+
+    ``t`` is the triangle's unit normal, ``n`` the samples' unit normals; a sample covered by two of the
+    balls counts twice. 1 on a sheet of a slab, ~0.5 on a tube; 0 for a degenerate triangle (no plane) or
+    one whose balls cover nothing.
+
+    Returns
+    -------
+    numpy.ndarray, shape (t,), float64
+    """
+    samples = as_points(samples, "samples", 3)
+    normals = as_points(normals, "normals", 3)
+    if len(mesh.triangles) == 0:
+        return np.zeros(0)
+    by_ball = coverage_matrix(samples, mesh.vertices, mesh.radii, check_delta(delta)).T.tocsr().astype(np.float64)
+    moments = (by_ball @ (normals[:, :, None] * normals[:, None, :]).reshape(-1, 9)).reshape(-1, 3, 3)
+    counts = np.asarray(by_ball.sum(axis=1)).ravel()
+    corners = mesh.vertices[mesh.triangles]
+    cross = np.cross(corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0])
+    area2 = np.linalg.norm(cross, axis=1)
+    t = cross / np.maximum(area2, 1e-300)[:, None]
+    moment = moments[mesh.triangles].sum(axis=1)
+    count = counts[mesh.triangles].sum(axis=1)
+    flat = np.einsum("ti,tij,tj->t", t, moment, t) / np.maximum(count, 1.0)
+    return np.where((area2 > 1e-12) & (count > 0), flat, 0.0)
+
+
+def _break_small_cycles(vertices: np.ndarray, radii: np.ndarray, edges: np.ndarray,
+                        protected: set) -> np.ndarray:
+    """Remove, per cycle bounding no hole (its centroid inside one of its balls), its longest free edge."""
+    import networkx as nx
+
+    edges = edges.copy()
+    for _ in range(CYCLE_PASSES):
+        graph = nx.Graph()
+        lengths = np.linalg.norm(vertices[edges[:, 0]] - vertices[edges[:, 1]], axis=1)
+        graph.add_weighted_edges_from(zip(edges[:, 0].tolist(), edges[:, 1].tolist(), lengths.tolist()))
+        drop = set()
+        for cycle in nx.minimum_cycle_basis(graph, weight="weight"):
+            cycle = np.asarray(cycle)
+            centroid = vertices[cycle].mean(axis=0)
+            if not (np.linalg.norm(vertices[cycle] - centroid, axis=1) < radii[cycle]).any():
+                continue  # goes round a hole (a ring's axis): a real loop
+            members = set(cycle.tolist())
+            free = [k for k, (a, b) in enumerate(edges.tolist())
+                    if a in members and b in members and (a, b) not in protected and k not in drop]
+            if free:
+                drop.add(max(free, key=lambda k: lengths[k]))
+        if not drop:
+            break
+        edges = np.delete(edges, sorted(drop), axis=0)
+    return edges
+
+
+def collapse_tubes(mesh: SkeletalMesh, samples, normals, delta: float,
+                   flatness: float = SHEET_FLATNESS) -> tuple[SkeletalMesh, int]:
+    """The mesh with its tube triangles collapsed into chains of edges; sheet triangles kept.
+
+    A triangle is a sheet where :func:`triangle_flatness` reaches ``flatness``, else a tube triangle: it is
+    removed and, longest first, its longest side with it while its two other sides are still there (so the
+    balls stay connected as they were). Cycles then left inside the shape (centroid inside one of their
+    balls: two slivers sharing their longest side leave a quadrilateral) lose their longest edge that is no
+    sheet's side. The vertices stay as they are.
+
+    Returns
+    -------
+    (SkeletalMesh, int)
+        The collapsed mesh and the number of triangles removed.
+    """
+    if mesh.dim != 3:
+        raise InputError(f"collapse_tubes: expected a 3D skeleton, got {mesh.dim}D")
+    if len(mesh.triangles) == 0:
+        return mesh, 0
+    sheet = triangle_flatness(mesh, samples, normals, delta) >= flatness
+    kept, tubes = mesh.triangles[sheet], mesh.triangles[~sheet]
+    edges = _unique_edges(np.vstack([mesh.edges, _sides(mesh.triangles)]))
+    present = set(map(tuple, edges.tolist()))
+    protected = set(map(tuple, _sides(kept).tolist()))
+    sides = _sides(tubes).reshape(-1, 3, 2)
+    length = np.linalg.norm(mesh.vertices[sides[:, :, 0]] - mesh.vertices[sides[:, :, 1]], axis=2)
+    longest = np.argmax(length, axis=1)
+    for k in np.argsort(-length[np.arange(len(tubes)), longest], kind="stable"):
+        side = tuple(sides[k, longest[k]].tolist())
+        others = [tuple(sides[k, j].tolist()) for j in range(3) if j != longest[k]]
+        if side in present and side not in protected and all(o in present for o in others):
+            present.discard(side)
+    edges = np.array(sorted(present), dtype=np.int64).reshape(-1, 2)
+    edges = _break_small_cycles(mesh.vertices, mesh.radii, edges, protected)
+    return SkeletalMesh(mesh.vertices, mesh.radii, edges, kept), int(len(tubes))
+
+
+def _sheet_labels(n: int, triangles: np.ndarray) -> np.ndarray:
+    """Per vertex, the sheet (triangles joined by a vertex) it belongs to, -1 for none."""
+    label = np.full(n, -1, dtype=np.int64)
+    if len(triangles) == 0:
+        return label
+    sides = _sides(triangles)
+    graph = scipy.sparse.coo_matrix((np.ones(len(sides)), (sides[:, 0], sides[:, 1])), shape=(n, n))
+    _, component = connected_components(graph, directed=False)
+    used = np.unique(triangles)
+    label[used] = np.unique(component[used], return_inverse=True)[1]
+    return label
+
+
+def _node_clusters(mesh: SkeletalMesh) -> np.ndarray:
+    """Per vertex, the node it contracts to: a sheet, a cluster of junction balls, or itself."""
+    n = len(mesh.vertices)
+    edges = _unique_edges(np.vstack([mesh.edges, _sides(mesh.triangles)]))
+    degree = np.bincount(edges.ravel(), minlength=n)
+    sheet = _sheet_labels(n, mesh.triangles)
+    joint = (degree >= 3) | (sheet >= 0)
+    length = np.linalg.norm(mesh.vertices[edges[:, 0]] - mesh.vertices[edges[:, 1]], axis=1)
+    # Two junction balls tied by an edge, or by a chain shorter than the larger ball's radius, are one
+    # junction (the minimal cover often puts two or three balls in a junction's ball).
+    ties = [edges[joint[edges].all(axis=1) & ((sheet[edges[:, 0]] < 0) | (sheet[edges[:, 0]] != sheet[edges[:, 1]]))
+                  & (length < mesh.radii[edges].max(axis=1))]]
+    structure = graph_structure(n, edges)
+    for branch in structure.branches:
+        if len(branch) > 2 and branch[0] != branch[-1] and joint[branch[[0, -1]]].all():
+            span = np.linalg.norm(np.diff(mesh.vertices[branch], axis=0), axis=1).sum()
+            if span < mesh.radii[branch[[0, -1]]].max():
+                ties.append(np.column_stack([branch[:-1], branch[1:]]))
+    same_sheet = edges[(sheet[edges[:, 0]] >= 0) & (sheet[edges[:, 0]] == sheet[edges[:, 1]])]
+    links = np.vstack(ties + [same_sheet]).reshape(-1, 2)
+    graph = scipy.sparse.coo_matrix((np.ones(len(links)), (links[:, 0], links[:, 1])), shape=(n, n))
+    return connected_components(graph, directed=False)[1]
+
+
+def graph_counts(mesh: SkeletalMesh) -> dict:
+    """Branches, junctions, ends and sheets of a skeleton, junction clusters and sheets contracted.
+
+    Each sheet (triangles sharing vertices) and each cluster of junction balls (see :func:`curve_skeleton`)
+    is one node; a branch is a chain between nodes of degree other than 2 (a closed chain alone is one).
+
+    Returns
+    -------
+    dict
+        ``branches`` (a curve from a sheet to an end is one), ``junctions`` (nodes of degree >= 3 that are no
+        sheet), ``ends`` (degree <= 1 nodes that are no sheet), ``sheets``.
+    """
+    n = len(mesh.vertices)
+    cluster = _node_clusters(mesh)
+    edges = _unique_edges(cluster[_unique_edges(np.vstack([mesh.edges, _sides(mesh.triangles)]))])
+    nodes = int(cluster.max(initial=-1)) + 1
+    sheet_nodes = np.unique(cluster[_sheet_labels(n, mesh.triangles) >= 0])
+    # Two pendant dummies per sheet make it a node whatever its degree; they are taken off the counts.
+    dummies = nodes + np.arange(2 * len(sheet_nodes))
+    edges = np.vstack([edges, np.column_stack([np.repeat(sheet_nodes, 2), dummies])]).astype(np.int64)
+    structure = graph_structure(nodes + len(dummies), edges)
+    return {"branches": len(structure.branches) - len(dummies),
+            "junctions": len(structure.junctions) - len(sheet_nodes),
+            "ends": len(structure.endpoints) - len(dummies), "sheets": len(sheet_nodes)}
+
+
+def curve_skeleton(mesh: SkeletalMesh, samples, normals, delta: float,
+                   flatness: float = SHEET_FLATNESS) -> CurveSkeleton:
+    """The curve skeleton of a 3D skeletal mesh: tubes collapsed (:func:`collapse_tubes`), ends and junctions
+    marked.
+
+    Parameters
+    ----------
+    mesh : SkeletalMesh
+        The skeleton, 3D.
+    samples, normals : array_like, shape (M, 3)
+        The surface samples and their unit normals, in the mesh's frame.
+    delta : float
+        The coverage dilation.
+    flatness : float
+        The sheet threshold of :func:`collapse_tubes`.
+    """
+    collapsed, count = collapse_tubes(mesh, samples, normals, delta, flatness)
+    n = len(collapsed.vertices)
+    edges = collapsed.edges
+    degree = np.bincount(edges.ravel(), minlength=n)
+    sheet = _sheet_labels(n, collapsed.triangles) >= 0
+    sheet_sides = set(map(tuple, _sides(collapsed.triangles).tolist()))
+    attached = np.zeros(n, dtype=bool)
+    for a, b in edges.tolist():
+        if (a, b) not in sheet_sides:
+            attached[[a, b]] = True
+    kind = np.zeros(n, dtype=np.int8)
+    kind[(degree <= 1) & ~sheet] = 1
+    kind[(degree >= 3) & ~sheet] = 2
+    kind[sheet] = 3
+    kind[sheet & attached] = 4
+    cluster = _node_clusters(collapsed)
+    junction_vertices = np.flatnonzero(kind == 2)
+    junctions = tuple(np.flatnonzero((cluster == c) & (kind == 2)) for c in np.unique(cluster[junction_vertices]))
+    return CurveSkeleton(collapsed, kind, junctions, count)
