@@ -142,7 +142,8 @@ LEGACY_RESULTS = ({"config.json", "field.npz"}, {"glyphs.json"}, {"skeleton.json
 #: What drskel writes into a run folder: a folder holding only these (e.g. a field.npz saved from Python) is one.
 OUTPUT_NAMES = {
     MARKER, "field.npz", "checkpoint.npz", "config.json", "skeleton_config.json", "losses.csv", "losses.png",
-    "sheet.png", "skeleton.json", "skeleton.ply", "skeleton.obj", "skeleton.svg", "candidates.ply",
+    "sheet.png", "skeleton.json", "skeleton.ply", "skeleton_curve.ply", "skeleton.obj", "skeleton.svg",
+    "candidates.ply",
     "surface_samples.ply", "overlay.png", "glyphs.json", "slices", "previews", "renders",
 }
 

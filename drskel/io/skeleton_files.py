@@ -59,6 +59,22 @@ def write_skeleton_ply(path, vertices, radii, edges, triangles) -> None:
     ], comment=f"drskel skeleton, {vertices.shape[1]}D")
 
 
+def write_curve_ply(path, vertices, radii, edges, triangles, kind) -> None:
+    """Write a curve skeleton as a binary PLY: :func:`write_skeleton_ply`'s elements, and per vertex ``kind``
+    (``uchar``: 0 curve, 1 end, 2 junction, 3 sheet, 4 sheet vertex a curve joins; see
+    :data:`drskel.skeleton.curves.KIND_NAMES`). Faces are the sheets' triangles only.
+    """
+    vertices, radii, edges, triangles = _checked_skeleton(vertices, radii, edges, triangles)
+    kind = np.asarray(kind)
+    if kind.shape != (len(vertices),):
+        raise InputError(f"kind: expected one code per vertex, shape ({len(vertices)},), got {kind.shape}")
+    write_ply(path, [
+        ("vertex", _xyz(vertices) + [PlyColumn("radius", "double", radii), PlyColumn("kind", "uchar", kind)]),
+        ("edge", [PlyColumn("vertex1", "int", edges[:, 0]), PlyColumn("vertex2", "int", edges[:, 1])]),
+        ("face", [PlyColumn("vertex_indices", "int", triangles, list_count_type="uchar")]),
+    ], comment="drskel curve skeleton, 3D: kind 0 curve, 1 end, 2 junction, 3 sheet, 4 sheet junction")
+
+
 def _ply_property_for(name: str, values, count: int) -> PlyColumn:
     if not _PLY_NAME.fullmatch(name) or name in ("x", "y", "z"):
         raise InputError(f"{name}: a vertex property name must be an identifier other than x, y, z")

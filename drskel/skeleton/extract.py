@@ -20,6 +20,7 @@ from drskel.eval.metrics import betti_numbers
 from drskel.io.atomic import write_json
 from drskel.io.clouds import Normalization
 from drskel.io.skeleton_files import (
+    write_curve_ply,
     write_points_ply,
     write_skeleton_obj,
     write_skeleton_ply,
@@ -32,7 +33,14 @@ from drskel.skeleton.candidates import (
     voronoi_pole_candidates,
 )
 from drskel.skeleton.cleanup import extend_ends, prune_ligatures
-from drskel.skeleton.curves import collapse_tubes
+from drskel.skeleton.curves import (
+    KIND_NAMES,
+    SHEET_FLATNESS,
+    CurveSkeleton,
+    collapse_tubes,
+    curve_skeleton,
+    graph_counts,
+)
 from drskel.skeleton.meshing import (
     SkeletalMesh,
     closed_skeletal_mesh,
@@ -83,6 +91,10 @@ class Skeleton:
         (``support_distance``); they are not in ``samples``.
     collapsed : int
         Tube triangles collapsed into edges (``collapse_tubes``).
+    curve : CurveSkeleton or None
+        3D: the curve skeleton of ``mesh`` (:func:`drskel.skeleton.curves.curve_skeleton`, at the
+        ``collapse_tubes`` flatness, or :data:`~drskel.skeleton.curves.SHEET_FLATNESS` when that is off);
+        None in 2D.
     """
 
     samples: SurfaceSamples
@@ -95,6 +107,7 @@ class Skeleton:
     pruned: int = 0
     unsupported: int = 0
     collapsed: int = 0
+    curve: CurveSkeleton | None = None
 
     @property
     def betti(self) -> tuple[int, int]:
@@ -217,12 +230,15 @@ def skeleton_from_candidates(
         pruned += ligatures
     if config.extend_ends:  # last: the ends that the tests above kept
         mesh, _ = _timed(timings, "extending", extend_ends, mesh, candidates.points, candidates.radius, delta)
+    curve = (_timed(timings, "curve", curve_skeleton, mesh, samples.points, samples.normals, delta,
+                    config.collapse_tubes or SHEET_FLATNESS) if mesh.dim == 3 else None)
     log.info(
         "skeleton: %d samples (%d bridged), %d candidates, %d balls (%d pruned), %d edges, %d triangles (%.2f s)",
         len(samples), np.count_nonzero(bridged), len(candidates), len(mesh.vertices), pruned, len(mesh.edges),
         len(mesh.triangles), sum(timings.values()),
     )
-    return Skeleton(samples, candidates, selection, mesh, delta, bridged, timings, pruned, collapsed=collapsed)
+    return Skeleton(samples, candidates, selection, mesh, delta, bridged, timings, pruned, collapsed=collapsed,
+                    curve=curve)
 
 
 def coverage_axis(points, normals, config: SkeletonConfig = SkeletonConfig()) -> Skeleton:
@@ -246,6 +262,9 @@ def coverage_axis(points, normals, config: SkeletonConfig = SkeletonConfig()) ->
 
 def write_skeleton(out_dir: str | Path, skeleton: Skeleton, normalization: Normalization | None = None) -> dict:
     """Write skeleton.ply/.obj, candidates.ply, surface_samples.ply and skeleton.json in input coordinates.
+
+    In 3D also ``skeleton_curve.ply`` (:func:`drskel.io.skeleton_files.write_curve_ply`), its ends and
+    junctions (vertex indices of that file) and its branch counts in ``skeleton.json``'s ``curve``.
 
     Returns the summary written to ``skeleton.json``.
     """
@@ -294,5 +313,18 @@ def write_skeleton(out_dir: str | Path, skeleton: Skeleton, normalization: Norma
         "criterion": candidates.criterion,
         "timings_s": skeleton.timings,
     }
+    if skeleton.curve is not None:
+        curve = skeleton.curve
+        write_curve_ply(out / "skeleton_curve.ply", to_points(curve.mesh.vertices), to_length(curve.mesh.radii),
+                        curve.mesh.edges, curve.mesh.triangles, curve.kind)
+        summary["counts"]["triangles_collapsed"] = skeleton.collapsed
+        summary["curve"] = {
+            "file": "skeleton_curve.ply",
+            "kinds": {name: code for code, name in KIND_NAMES.items()},
+            "ends": curve.ends.tolist(),
+            "junctions": [junction.tolist() for junction in curve.junctions],
+            "tube_triangles_collapsed": curve.collapsed,
+            "counts": graph_counts(curve.mesh),
+        }
     write_json(out / "skeleton.json", summary)
     return summary

@@ -1,0 +1,220 @@
+"""Branching shapes (issue 16): the benchmark's generator, the curve skeleton, the 3D clean-up steps."""
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from drskel.config import SkeletonConfig
+from drskel.eval import metrics
+from drskel.fields import analytic as sdf
+from drskel.io.ply import read_ply
+from drskel.skeleton.cleanup import extend_ends, prune_ligatures
+from drskel.skeleton.curves import (
+    collapse_tubes,
+    curve_skeleton,
+    graph_counts,
+    triangle_flatness,
+)
+from drskel.skeleton.extract import extract_skeleton, write_skeleton
+from drskel.skeleton.meshing import SkeletalMesh
+
+SCRIPTS = Path(__file__).resolve().parents[1] / "scripts"
+sys.path.insert(0, str(SCRIPTS))
+import bench_branching as bench  # noqa: E402
+
+
+def capsule_samples(a, b, radius, count=4000, seed=0):
+    """Area-uniform points and outward normals on the capsule a-b of ``radius`` (exact, no field)."""
+    rng = np.random.default_rng(seed)
+    a, b = np.asarray(a, float), np.asarray(b, float)
+    axis = b - a
+    length = np.linalg.norm(axis)
+    e = axis / length
+    u = np.cross(e, [0.0, 0.0, 1.0] if abs(e[2]) < 0.9 else [1.0, 0.0, 0.0])
+    u /= np.linalg.norm(u)
+    v = np.cross(e, u)
+    side = 2 * np.pi * radius * length
+    caps = 4 * np.pi * radius ** 2
+    n_side = int(count * side / (side + caps))
+    t, phi = rng.uniform(0, 1, n_side), rng.uniform(0, 2 * np.pi, n_side)
+    normals = np.cos(phi)[:, None] * u + np.sin(phi)[:, None] * v
+    points = a + t[:, None] * axis + radius * normals
+    d = rng.normal(size=(count - n_side, 3))
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    centre = np.where((d @ e > 0)[:, None], b, a)
+    return np.vstack([points, centre + radius * d]), np.vstack([normals, d])
+
+
+def chain(xs, radius, jitter=0.0):
+    vertices = np.column_stack([xs, jitter * (-1.0) ** np.arange(len(xs)), np.zeros(len(xs))])
+    edges = np.column_stack([np.arange(len(xs) - 1), np.arange(1, len(xs))])
+    return vertices, np.full(len(xs), radius), edges
+
+
+# ------------------------------------------------------------------------------------------ the generator
+
+@pytest.mark.parametrize("family", bench.FAMILIES)
+def test_generator_truth_is_the_shapes_generating_skeleton(family):
+    shape = bench.generate(family, 0)
+    again = bench.generate(family, 0)
+    np.testing.assert_array_equal(shape.vertices, again.vertices)
+    assert not np.array_equal(shape.vertices.shape, bench.generate(family, 7).vertices.shape) or not np.allclose(
+        shape.vertices, bench.generate(family, 7).vertices)
+    u, _ = sdf.evaluate(shape.sdf(), shape.vertices, double=True)
+    assert (u < 0).all()
+    # The tips' balls are maximal: the field at a tip is minus its radius (no other part reaches it).
+    degree = np.bincount(shape.edges.ravel(), minlength=len(shape.vertices))
+    in_triangle = np.isin(np.arange(len(shape.vertices)), shape.triangles)
+    tips = np.flatnonzero((degree == 1) & ~in_triangle)
+    np.testing.assert_allclose(u[tips], -shape.radii[tips], atol=1e-5)
+    counts = bench.truth_record(shape)
+    if family in ("Y", "T"):
+        assert (counts["true_branches"], counts["true_ends"], counts["true_junctions"]) == (3, 3, 1)
+    elif family == "X":
+        assert 4 <= counts["true_branches"] == counts["true_ends"] <= 6 and counts["true_junctions"] == 1
+    elif family == "bump":
+        assert (counts["true_branches"], counts["true_ends"], shape.radii[-1] > 1.5 * shape.radii[-2]) == (1, 2, True)
+    elif family == "slab":
+        assert counts["true_sheets"] == 1 and counts["true_ends"] == counts["true_branches"] in (2, 3)
+    else:
+        assert counts["true_b1"] in (2, 3) and counts["true_ends"] == 0 and counts["true_b0"] == 1
+
+
+def test_generator_clouds_lie_on_the_exact_surface():
+    shape = bench.generate("Y", 3)
+    cloud = bench.clean_cloud(shape, count=2000)
+    u, grad = sdf.evaluate(shape.sdf(), cloud.points, double=True)
+    assert len(cloud) == 2000 and np.abs(u).max() < 1e-4
+    assert np.einsum("ij,ij->i", grad, cloud.normals).min() > 0.99
+    diagonal = metrics.bbox_diagonal(cloud.points)
+    noisy = bench.condition(cloud, "noise", 3)
+    assert abs(np.std(noisy.points - cloud.points) / diagonal - bench.NOISE) < 0.1 * bench.NOISE
+    assert len(bench.condition(cloud, "sub25", 3)) == 500
+    assert 0 < len(cloud) - len(bench.condition(cloud, "crop", 3)) < 0.2 * len(cloud)
+
+
+# ------------------------------------------------------------------------------------------ curves
+
+def test_collapse_turns_a_tubes_slivers_into_a_chain():
+    xs = np.linspace(-0.5, 0.5, 11)
+    vertices, radii, edges = chain(xs, 0.1, jitter=0.01)
+    slivers = np.column_stack([np.arange(9), np.arange(1, 10), np.arange(2, 11)])
+    mesh = SkeletalMesh(vertices, radii, np.vstack([edges, slivers[:, [0, 2]]]), slivers)
+    samples, normals = capsule_samples((-0.5, 0, 0), (0.5, 0, 0), 0.1)
+    assert triangle_flatness(mesh, samples, normals, 0.02).max() < 0.6
+    collapsed, count = collapse_tubes(mesh, samples, normals, 0.02)
+    assert count == 9 and len(collapsed.triangles) == 0
+    np.testing.assert_array_equal(np.sort(collapsed.edges, axis=1), edges)
+
+
+def test_collapse_keeps_a_slab_and_a_ring_and_breaks_a_small_cycle():
+    # A slab z in [-0.05, 0.05] over [-0.5, 0.5]^2: a grid of balls, triangulated; samples on both faces.
+    grid = np.stack(np.meshgrid(np.linspace(-0.4, 0.4, 5), np.linspace(-0.4, 0.4, 5), indexing="ij"), -1)
+    vertices = np.column_stack([grid.reshape(-1, 2), np.zeros(25)])
+    index = np.arange(25).reshape(5, 5)
+    triangles = np.vstack([np.column_stack([index[:-1, :-1].ravel(), index[1:, :-1].ravel(), index[1:, 1:].ravel()]),
+                           np.column_stack([index[:-1, :-1].ravel(), index[1:, 1:].ravel(), index[:-1, 1:].ravel()])])
+    rng = np.random.default_rng(1)
+    face = np.column_stack([rng.uniform(-0.5, 0.5, (4000, 2)), np.full(4000, 0.05)])
+    samples = np.vstack([face, face * [1, 1, -1]])
+    normals = np.vstack([np.tile([0, 0, 1.0], (4000, 1)), np.tile([0, 0, -1.0], (4000, 1))])
+    slab = SkeletalMesh(vertices, np.full(25, 0.05), np.zeros((0, 2), int), triangles)
+    kept, count = collapse_tubes(slab, samples, normals, 0.02)
+    assert count == 0 and len(kept.triangles) == len(triangles)
+    # A ring of 12 balls round a hole keeps its loop; a quadrilateral inside a tube loses one side.
+    t = np.linspace(0, 2 * np.pi, 12, endpoint=False)
+    ring = np.column_stack([0.4 * np.cos(t), 0.4 * np.sin(t), 0 * t])
+    loop = np.column_stack([np.arange(12), (np.arange(12) + 1) % 12])
+    mesh = SkeletalMesh(ring, np.full(12, 0.08), loop, np.zeros((0, 3), int))
+    kept, _ = collapse_tubes(SkeletalMesh(ring, mesh.radii, loop, np.array([[0, 1, 2]])), ring, ring / 0.4, 0.02)
+    assert metrics.betti_numbers(12, kept.edges, kept.triangles) == (1, 1)
+    square = np.array([[0, 0, 0], [0.05, 0.02, 0], [0.1, 0, 0], [0.05, -0.02, 0], [0.3, 0, 0]], float)
+    quad = SkeletalMesh(square, np.full(5, 0.1), np.array([[0, 1], [1, 2], [2, 3], [0, 3], [2, 4]]),
+                        np.zeros((0, 3), int))
+    samples, normals = capsule_samples((0, 0, 0), (0.3, 0, 0), 0.1)
+    broken, _ = collapse_tubes(SkeletalMesh(square, quad.radii, quad.edges, np.array([[0, 1, 2]])), samples,
+                               normals, 0.02)
+    assert metrics.betti_numbers(5, broken.edges, broken.triangles) == (1, 0) and len(broken.edges) == 4
+
+
+def test_graph_counts_contract_junction_clusters_and_sheets():
+    # A Y whose junction is two balls 0.02 apart (radius 0.1): one junction, three branches, three ends.
+    vertices = np.array([[0, 0, 0], [0.02, 0, 0], [0.5, 0, 0], [-0.4, 0.4, 0], [-0.4, -0.4, 0]], float)
+    y = SkeletalMesh(vertices, np.full(5, 0.1), np.array([[0, 1], [1, 2], [0, 3], [0, 4], [1, 3]]),
+                     np.zeros((0, 3), int))
+    assert graph_counts(y) == {"branches": 3, "junctions": 1, "ends": 3, "sheets": 0}
+
+
+@pytest.fixture(scope="module")
+def y_skeleton():
+    arms = [((0.0, 0.0, 0.0), (0.6, 0.0, 0.0)), ((0.0, 0.0, 0.0), (-0.3, 0.5, 0.0)),
+            ((0.0, 0.0, 0.0), (-0.3, -0.5, 0.1))]
+    shape = sdf.Union(tuple(sdf.Capsule(a, b, 0.12) for a, b in arms))
+    config = SkeletonConfig(criterion="depth", radius="field", samples=4000, repulsion_iterations=30, delta=0.03,
+                            collapse_tubes=0.75, extend_ends=True)
+    truth = np.concatenate([np.linspace(a, b, 1000) for a, b in arms])
+    return extract_skeleton(shape, config), truth
+
+
+def test_curve_skeleton_of_an_exact_y(y_skeleton):
+    skeleton, truth = y_skeleton
+    curve = skeleton.curve
+    assert len(curve.mesh.triangles) == 0
+    assert graph_counts(curve.mesh) == {"branches": 3, "junctions": 1, "ends": 3, "sheets": 0}
+    assert len(curve.ends) == 3 and len(curve.junctions) == 1
+    # The ends reach the arms' tips (within delta), and the curve stays within r/4 of the axes.
+    dense = metrics.sample_skeleton(curve.mesh.vertices, curve.mesh.edges, curve.mesh.triangles, 0.005)
+    distance = metrics.hausdorff(dense, truth)
+    assert distance.a_to_b < 0.03 and distance.b_to_a < 0.03
+    again = curve_skeleton(skeleton.mesh, skeleton.samples.points, skeleton.samples.normals, skeleton.delta)
+    np.testing.assert_array_equal(again.kind, curve.kind)
+
+
+def test_written_curve_and_its_marks(y_skeleton, tmp_path):
+    skeleton, _ = y_skeleton
+    summary = write_skeleton(tmp_path, skeleton)
+    ply = read_ply(tmp_path / "skeleton_curve.ply")
+    assert len(ply["vertex"]["x"]) == len(skeleton.curve.mesh.vertices)
+    assert sorted(np.flatnonzero(ply["vertex"]["kind"] == 1).tolist()) == summary["curve"]["ends"]
+    on_disk = json.loads((tmp_path / "skeleton.json").read_text())
+    assert on_disk["curve"]["counts"]["branches"] == 3 and len(on_disk["curve"]["junctions"]) == 1
+
+
+# ------------------------------------------------------------------------------------------ clean-up
+
+def test_ligature_spur_is_removed_and_the_tube_ends_kept():
+    samples, normals = capsule_samples((-0.5, 0, 0), (0.5, 0, 0), 0.1)
+    vertices, radii, edges = chain(np.linspace(-0.5, 0.5, 11), 0.1)
+    # A small ball near the wall, off the middle ball: everything it covers is near the chain's balls.
+    vertices = np.vstack([vertices, [0.0, 0.06, 0.0]])
+    radii = np.append(radii, 0.04)
+    mesh = SkeletalMesh(vertices, radii, np.vstack([edges, [[5, 11]]]), np.zeros((0, 3), int))
+    pruned, removed = prune_ligatures(mesh, samples, 0.02, 2.0)
+    assert removed == 1 and len(pruned.vertices) == 11
+    np.testing.assert_array_equal(pruned.edges, edges)
+
+
+def test_extension_reaches_the_tip_along_the_candidates():
+    vertices, radii, edges = chain(np.linspace(-0.4, 0.4, 9), 0.1)
+    mesh = SkeletalMesh(vertices, radii, edges, np.zeros((0, 3), int))
+    candidates = np.column_stack([np.linspace(-0.5, 0.5, 101), np.zeros(101), np.zeros(101)])
+    extended, added = extend_ends(mesh, candidates, np.full(101, 0.1), 0.1)
+    assert added == 2
+    np.testing.assert_allclose(np.sort(extended.vertices[9:, 0]), [-0.5, 0.5])
+    assert metrics.betti_numbers(11, extended.edges, extended.triangles) == (1, 0)
+
+
+# ------------------------------------------------------------------------------------------ the benchmark
+
+def test_bench_quick(tmp_path):
+    result = subprocess.run([sys.executable, str(SCRIPTS / "bench_branching.py"), "--quick", "--out", str(tmp_path),
+                             "--fields", str(tmp_path / "fields"), "--methods", "before", "all", "Coverage Axis"],
+                            capture_output=True, text=True, timeout=900)
+    assert result.returncode == 0, result.stderr
+    records = bench.read_csv(tmp_path / "branching.csv")
+    assert {r["method"] for r in records} == {"before", "all", "Coverage Axis"}
+    assert "Tuning seeds" in (tmp_path / "branching.md").read_text()
