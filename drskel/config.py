@@ -154,6 +154,11 @@ class SkeletonConfig:
         "extend each end of the skeleton to the farthest candidate ahead of it within its dilated ball: the "
         "minimal cover stops a tube's skeleton up to delta short of the end of its medial axis",
     )
+    center_junctions: bool = option(
+        False,
+        "move each junction ball (degree >= 3) to the largest candidate ball whose centre it holds: where the "
+        "medial axis's radius peaks, not where the minimal cover left it",
+    )
     support_distance: float = option(
         0.0,
         "skip the pieces of the zero level set that no input point is this close to (unit-box lengths): ghost "

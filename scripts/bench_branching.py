@@ -283,8 +283,10 @@ METHODS = (
     Method("collapse+theta", dict(collapse_tubes=0.75, prune_angle=150.0)),
     Method("collapse+ligature", dict(collapse_tubes=0.75, ligature=2.0)),
     Method("collapse+extend", dict(collapse_tubes=0.75, extend_ends=True)),
+    Method("collapse+centre", dict(collapse_tubes=0.75, center_junctions=True)),
     Method("connect", dict(connect=True)),
-    Method("all", dict(collapse_tubes=0.75, prune_angle=150.0, ligature=2.0, extend_ends=True, connect=True)),
+    Method("all", dict(collapse_tubes=0.75, prune_angle=150.0, ligature=2.0, center_junctions=True,
+                       extend_ends=True, connect=True)),
     Method("Coverage Axis", None),
 )
 

@@ -165,3 +165,56 @@ def extend_ends(mesh: SkeletalMesh, points, radii, delta: float) -> tuple[Skelet
         return mesh, 0
     return SkeletalMesh(vertices=np.asarray(vertices), radii=np.asarray(radii_out),
                         edges=np.sort(np.asarray(edges, dtype=np.int64), axis=1), triangles=mesh.triangles), added
+
+
+def center_junctions(mesh: SkeletalMesh, points, radii) -> tuple[SkeletalMesh, int]:
+    """Move each junction ball to the largest candidate ball whose centre it holds.
+
+    Where tubes meet, the medial axis's junction is where its radius peaks (the largest ball inscribed in
+    the junction); the minimal cover is content with any ball that covers the junction's samples, often one
+    off-centre towards an arm, and the branches then meet away from the true junction. A junction -- a vertex
+    of degree >= 3 in no triangle -- takes the centre and radius of the candidate of largest radius within its
+    ball, when that is larger than its own; junctions that land on one candidate become one vertex (their
+    edges joined).
+
+    Returns
+    -------
+    (SkeletalMesh, int)
+        The mesh and the number of junctions moved.
+    """
+    from scipy.spatial import cKDTree
+
+    points = as_points(points, "points", mesh.dim)
+    radii = np.asarray(radii, np.float64)
+    n = len(mesh.vertices)
+    if len(points) == 0 or n == 0:
+        return mesh, 0
+    degree = np.bincount(mesh.edges.ravel(), minlength=n)
+    in_triangle = np.zeros(n, dtype=bool)
+    in_triangle[mesh.triangles.ravel()] = True
+    vertices, radii_out = mesh.vertices.copy(), mesh.radii.copy()
+    target = np.arange(n)
+    landed: dict[int, int] = {}
+    tree = cKDTree(points)
+    moved = 0
+    for vertex in np.flatnonzero((degree >= 3) & ~in_triangle).tolist():
+        near = np.asarray(tree.query_ball_point(mesh.vertices[vertex], mesh.radii[vertex]), dtype=np.int64)
+        if len(near) == 0:
+            continue
+        best = int(near[np.argmax(radii[near])])
+        if radii[best] <= mesh.radii[vertex]:
+            continue
+        moved += 1
+        if best in landed:
+            target[vertex] = landed[best]
+            continue
+        landed[best] = vertex
+        vertices[vertex], radii_out[vertex] = points[best], radii[best]
+    if moved == 0:
+        return mesh, 0
+    kept = target == np.arange(n)
+    index = np.cumsum(kept) - 1
+    edges = np.sort(index[target[mesh.edges]], axis=1)
+    edges = np.unique(edges[edges[:, 0] != edges[:, 1]], axis=0)
+    return SkeletalMesh(vertices=vertices[kept], radii=radii_out[kept], edges=edges,
+                        triangles=index[target[mesh.triangles]]), moved

@@ -32,7 +32,7 @@ from drskel.skeleton.candidates import (
     trace_candidates,
     voronoi_pole_candidates,
 )
-from drskel.skeleton.cleanup import extend_ends, prune_ligatures
+from drskel.skeleton.cleanup import center_junctions, extend_ends, prune_ligatures
 from drskel.skeleton.curves import (
     KIND_NAMES,
     SHEET_FLATNESS,
@@ -228,6 +228,8 @@ def skeleton_from_candidates(
     if config.ligature > 0:
         mesh, ligatures = _timed(timings, "ligatures", prune_ligatures, mesh, samples.points, delta, config.ligature)
         pruned += ligatures
+    if config.center_junctions:
+        mesh, _ = _timed(timings, "centring", center_junctions, mesh, candidates.points, candidates.radius)
     if config.extend_ends:  # last: the ends that the tests above kept
         mesh, _ = _timed(timings, "extending", extend_ends, mesh, candidates.points, candidates.radius, delta)
     curve = (_timed(timings, "curve", curve_skeleton, mesh, samples.points, samples.normals, delta,
