@@ -276,7 +276,11 @@ class Method:
     skeleton: dict | None
 
 
-#: The clean-up steps of issue 16, each apart, then together (see docs/branching.md for what each did).
+#: The clean-up steps of issue 16, each apart (after the tube collapse, which makes a tube's end an edge's end),
+#: then what was kept (``final``); see docs/branching.md for what each did. ``connect`` (the 3D joining of
+#: split pieces) is not in the list: on the tuning shapes' clean fits it changed nothing (no skeleton was
+#: split) and cost 2-85 s per shape.
+FINAL = dict(collapse_tubes=0.75, center_junctions=True, extend_ends=True)
 METHODS = (
     Method("before", {}),
     Method("collapse", dict(collapse_tubes=0.75)),
@@ -284,9 +288,7 @@ METHODS = (
     Method("collapse+ligature", dict(collapse_tubes=0.75, ligature=2.0)),
     Method("collapse+extend", dict(collapse_tubes=0.75, extend_ends=True)),
     Method("collapse+centre", dict(collapse_tubes=0.75, center_junctions=True)),
-    Method("connect", dict(connect=True)),
-    Method("all", dict(collapse_tubes=0.75, prune_angle=150.0, ligature=2.0, center_junctions=True,
-                       extend_ends=True, connect=True)),
+    Method("final", FINAL),
     Method("Coverage Axis", None),
 )
 
@@ -385,10 +387,11 @@ def run_row(shape: Shape, name: str, fit_config, skeleton_base: dict, fields: Pa
             elif first is None:
                 skeleton = first = extract_skeleton(field, config)
                 seconds = time.perf_counter() - tic
-            else:  # the same samples and candidates: only the selection, meshing and clean-up differ
-                skeleton = skeleton_from_candidates(first.samples, first.candidates, config, sdf=field)
-                seconds = time.perf_counter() - tic + sum(v for k, v in first.timings.items()
-                                                          if k in ("sampling", "tracing", "merging", "medial"))
+            else:  # the same samples, candidates and cover: only the meshing and clean-up differ
+                skeleton = skeleton_from_candidates(first.samples, first.candidates, config, sdf=field,
+                                                    selection=first.selection)
+                seconds = time.perf_counter() - tic + sum(v for k, v in first.timings.items() if k in (
+                    "sampling", "tracing", "merging", "medial", "selection"))
         except ValueError as error:
             records.append({**base, "method": method.name, "error": str(error).replace("\n", " ")})
             continue
@@ -474,6 +477,9 @@ def report(records: list[dict], header_note: str) -> str:
                          f"{r['curve_branches']}/{r['curve_ends']} ({r['true_branches']}/{r['true_ends']})")
         rows.append(cells)
     out.append(tables.markdown_table(["shape", "condition"] + methods, rows))
+    notes = tables.DOCS / "branching_notes.md"
+    if notes.exists():
+        out.append("\n" + notes.read_text())
     return "\n".join(out)
 
 
@@ -563,7 +569,7 @@ def main() -> int:
         if args.sheet:
             sheet_jobs = [(generate(f, args.seeds[0]), "clean") for f in args.families]
             contact_sheet(out / "branching_sheet.png", sheet_jobs, fit_config,
-                          skeleton_preset("fast", **skeleton_base, **METHODS[-2].skeleton), args.fields,
+                          skeleton_preset("fast", **skeleton_base, **FINAL), args.fields,
                           out / "branching_renders")
     return 0
 

@@ -12,7 +12,7 @@ from drskel.config import SkeletonConfig
 from drskel.eval import metrics
 from drskel.fields import analytic as sdf
 from drskel.io.ply import read_ply
-from drskel.skeleton.cleanup import extend_ends, prune_ligatures
+from drskel.skeleton.cleanup import center_junctions, extend_ends, prune_ligatures
 from drskel.skeleton.curves import (
     collapse_tubes,
     curve_skeleton,
@@ -208,13 +208,28 @@ def test_extension_reaches_the_tip_along_the_candidates():
     assert metrics.betti_numbers(11, extended.edges, extended.triangles) == (1, 0)
 
 
+def test_junction_moves_to_the_largest_ball_and_clusters_merge():
+    # A T whose cover put two junction balls beside the true junction (the origin, radius 0.15).
+    vertices = np.array([[0.04, -0.03, 0], [0.0, 0.05, 0], [0.6, 0, 0], [-0.6, 0, 0], [0, -0.6, 0], [0.3, 0.4, 0]])
+    mesh = SkeletalMesh(vertices, np.array([0.12, 0.12, 0.1, 0.1, 0.1, 0.1]),
+                        np.array([[0, 1], [0, 2], [0, 4], [1, 3], [1, 5], [0, 3]]), np.zeros((0, 3), int))
+    candidates = np.array([[0.0, 0.0, 0.0], [0.02, -0.02, 0.0], [0.3, 0.0, 0.0]])
+    moved, count = center_junctions(mesh, candidates, np.array([0.15, 0.13, 0.1]))
+    assert count == 2 and len(moved.vertices) == 5
+    np.testing.assert_allclose(moved.vertices[0], 0.0)
+    assert moved.radii[0] == 0.15
+    assert graph_counts(moved) == {"branches": 4, "junctions": 1, "ends": 4, "sheets": 0}
+    # Nothing larger nearby: the mesh is returned as it was.
+    assert center_junctions(mesh, candidates[2:], np.array([0.1]))[1] == 0
+
+
 # ------------------------------------------------------------------------------------------ the benchmark
 
 def test_bench_quick(tmp_path):
     result = subprocess.run([sys.executable, str(SCRIPTS / "bench_branching.py"), "--quick", "--out", str(tmp_path),
-                             "--fields", str(tmp_path / "fields"), "--methods", "before", "all", "Coverage Axis"],
+                             "--fields", str(tmp_path / "fields"), "--methods", "before", "final", "Coverage Axis"],
                             capture_output=True, text=True, timeout=900)
     assert result.returncode == 0, result.stderr
     records = bench.read_csv(tmp_path / "branching.csv")
-    assert {r["method"] for r in records} == {"before", "all", "Coverage Axis"}
+    assert {r["method"] for r in records} == {"before", "final", "Coverage Axis"}
     assert "Tuning seeds" in (tmp_path / "branching.md").read_text()

@@ -33,6 +33,10 @@ from drskel.validate import as_points, check_delta
 #: a sheet. On a slab's triangles it is ~1 (rim samples lower it to ~0.85 at the slab's border); on a tube's
 #: slivers ~0.5 (normals all round the axis), at a junction of tubes 0.3-0.6.
 SHEET_FLATNESS = 0.75
+#: A triangle sharing a side with a sheet is a sheet too from this flatness on (grown from the sheets): the
+#: triangles at a slab's rim, whose balls also cover the rim's round samples, measured 0.62-0.75 on the
+#: benchmark's slabs, the slivers of tubes 0.39-0.59 (never next to a sheet).
+SHEET_GROWTH = 0.55
 #: Cycle breaking stops after this many passes (each removes one edge per spurious cycle found).
 CYCLE_PASSES = 20
 
@@ -131,11 +135,28 @@ def _break_small_cycles(vertices: np.ndarray, radii: np.ndarray, edges: np.ndarr
     return edges
 
 
+def _grown_sheets(triangles: np.ndarray, seed: np.ndarray, growable: np.ndarray) -> np.ndarray:
+    """``seed`` grown through shared sides to the ``growable`` triangles."""
+    sides = _sides(triangles)
+    key = sides[:, 0] * (int(triangles.max(initial=0)) + 1) + sides[:, 1]
+    _, side_id = np.unique(key, return_inverse=True)
+    owner = np.repeat(np.arange(len(triangles)), 3)
+    sheet = seed.copy()
+    while True:
+        touched = np.zeros(side_id.max(initial=-1) + 1, dtype=bool)
+        touched[side_id[sheet[owner]]] = True
+        grown = sheet | (growable & touched[side_id].reshape(-1, 3).any(axis=1))
+        if (grown == sheet).all():
+            return sheet
+        sheet = grown
+
+
 def collapse_tubes(mesh: SkeletalMesh, samples, normals, delta: float,
                    flatness: float = SHEET_FLATNESS) -> tuple[SkeletalMesh, int]:
     """The mesh with its tube triangles collapsed into chains of edges; sheet triangles kept.
 
-    A triangle is a sheet where :func:`triangle_flatness` reaches ``flatness``, else a tube triangle: it is
+    A triangle is a sheet where :func:`triangle_flatness` reaches ``flatness``, or :data:`SHEET_GROWTH` beside
+    a sheet (the rim of a slab); else a tube triangle: it is
     removed and, longest first, its longest side with it while its two other sides are still there (so the
     balls stay connected as they were). Cycles then left inside the shape (centroid inside one of their
     balls: two slivers sharing their longest side leave a quadrilateral) lose their longest edge that is no
@@ -150,7 +171,8 @@ def collapse_tubes(mesh: SkeletalMesh, samples, normals, delta: float,
         raise InputError(f"collapse_tubes: expected a 3D skeleton, got {mesh.dim}D")
     if len(mesh.triangles) == 0:
         return mesh, 0
-    sheet = triangle_flatness(mesh, samples, normals, delta) >= flatness
+    flat = triangle_flatness(mesh, samples, normals, delta)
+    sheet = _grown_sheets(mesh.triangles, flat >= flatness, flat >= min(SHEET_GROWTH, flatness))
     kept, tubes = mesh.triangles[sheet], mesh.triangles[~sheet]
     edges = _unique_edges(np.vstack([mesh.edges, _sides(mesh.triangles)]))
     present = set(map(tuple, edges.tolist()))

@@ -177,7 +177,7 @@ def coverage_delta(config: SkeletonConfig, samples: SurfaceSamples) -> float:
 
 def skeleton_from_candidates(
     samples: SurfaceSamples, candidates: Candidates, config: SkeletonConfig = SkeletonConfig(), timings=None,
-    bridged: np.ndarray | None = None, sdf=None,
+    bridged: np.ndarray | None = None, sdf=None, selection: Selection | None = None,
 ) -> Skeleton:
     """Coverage selection and skeletal mesh of given candidates: the stages after the tracing.
 
@@ -188,6 +188,8 @@ def skeleton_from_candidates(
     that change the topology are (:func:`drskel.skeleton.meshing.closed_skeletal_mesh`), with
     ``2 * config.closing`` as the gaps' link length. ``sdf``, the field (optional), tells
     :func:`drskel.skeleton.meshing.connect_components` which candidates see each other inside the shape.
+    ``selection``, the cover of these samples and candidates at this delta from an earlier call, is reused
+    instead of solved again (e.g. to compare meshing and clean-up settings).
     """
     timings = {} if timings is None else timings
     bridged = np.zeros(len(samples), dtype=bool) if bridged is None else np.asarray(bridged, dtype=bool)
@@ -195,17 +197,18 @@ def skeleton_from_candidates(
         raise InputError(f"bridged: expected one flag per sample, shape ({len(samples)},), got {bridged.shape}")
 
     delta = coverage_delta(config, samples)
-    selection = _timed(
-        timings,
-        "selection",
-        select_cover,
-        samples.points,
-        candidates.points,
-        candidates.radius,
-        delta,
-        time_limit=config.time_limit,
-        mip_gap=config.mip_gap,
-    )
+    if selection is None:
+        selection = _timed(
+            timings,
+            "selection",
+            select_cover,
+            samples.points,
+            candidates.points,
+            candidates.radius,
+            delta,
+            time_limit=config.time_limit,
+            mip_gap=config.mip_gap,
+        )
     chosen = selection.indices
     balls = candidates.points[chosen], candidates.radius[chosen]
     if bridged.any():
