@@ -156,8 +156,8 @@ class SkeletonConfig:
     )
     center_junctions: bool = option(
         False,
-        "move each junction ball (degree >= 3) to the largest candidate ball whose centre it holds: where the "
-        "medial axis's radius peaks, not where the minimal cover left it",
+        "move each junction ball (degree >= 3) to where the axes of its branches meet (least squares, within "
+        "its ball), not where the minimal cover left it",
     )
     support_distance: float = option(
         0.0,

@@ -208,19 +208,22 @@ def test_extension_reaches_the_tip_along_the_candidates():
     assert metrics.betti_numbers(11, extended.edges, extended.triangles) == (1, 0)
 
 
-def test_junction_moves_to_the_largest_ball_and_clusters_merge():
-    # A T whose cover put two junction balls beside the true junction (the origin, radius 0.15).
-    vertices = np.array([[0.04, -0.03, 0], [0.0, 0.05, 0], [0.6, 0, 0], [-0.6, 0, 0], [0, -0.6, 0], [0.3, 0.4, 0]])
-    mesh = SkeletalMesh(vertices, np.array([0.12, 0.12, 0.1, 0.1, 0.1, 0.1]),
-                        np.array([[0, 1], [0, 2], [0, 4], [1, 3], [1, 5], [0, 3]]), np.zeros((0, 3), int))
-    candidates = np.array([[0.0, 0.0, 0.0], [0.02, -0.02, 0.0], [0.3, 0.0, 0.0]])
-    moved, count = center_junctions(mesh, candidates, np.array([0.15, 0.13, 0.1]))
-    assert count == 2 and len(moved.vertices) == 5
-    np.testing.assert_allclose(moved.vertices[0], 0.0)
-    assert moved.radii[0] == 0.15
-    assert graph_counts(moved) == {"branches": 4, "junctions": 1, "ends": 4, "sheets": 0}
-    # Nothing larger nearby: the mesh is returned as it was.
-    assert center_junctions(mesh, candidates[2:], np.array([0.1]))[1] == 0
+def test_junction_moves_to_where_the_branches_meet():
+    # A T (junction at the origin) whose cover put the junction ball 0.06 down the stem.
+    arms = [np.linspace([0.0, 0, 0], [0.6, 0, 0], 4)[1:], np.linspace([0.0, 0, 0], [-0.6, 0, 0], 4)[1:],
+            np.linspace([0.0, 0, 0], [0, -0.6, 0], 4)[1:]]
+    vertices = np.vstack([[[0.0, -0.06, 0.0]]] + arms)
+    edges = [(0, 1), (1, 2), (2, 3), (0, 4), (4, 5), (5, 6), (0, 7), (7, 8), (8, 9)]
+    mesh = SkeletalMesh(vertices, np.full(10, 0.12), np.array(edges), np.zeros((0, 3), int))
+    candidates = np.array([[0.0, 0.0, 0.0], [0.0, -0.06, 0.0]])
+    moved, count = center_junctions(mesh, candidates, np.array([0.15, 0.12]))
+    assert count == 1
+    np.testing.assert_allclose(moved.vertices[0], 0.0, atol=1e-9)
+    assert moved.radii[0] == 0.15 and np.array_equal(moved.edges, mesh.edges)
+    np.testing.assert_array_equal(moved.vertices[1:], vertices[1:])
+    # A meeting point outside the junction's ball (a 0.01 ball): left as it was.
+    small = SkeletalMesh(vertices, np.full(10, 0.01), np.array(edges), np.zeros((0, 3), int))
+    assert center_junctions(small, candidates, np.array([0.15, 0.12]))[1] == 0
 
 
 # ------------------------------------------------------------------------------------------ the benchmark

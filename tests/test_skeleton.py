@@ -60,7 +60,7 @@ def test_coverage_axis_baseline_on_a_torus_cloud_gives_the_core_loop():
     assert skeleton.betti == (1, 1)
     core = np.hypot(np.linalg.norm(skeleton.mesh.vertices[:, :2], axis=1) - 0.5, skeleton.mesh.vertices[:, 2])
     assert core.max() < 0.03
-    assert set(skeleton.timings) == {"voronoi", "selection", "meshing"}
+    assert set(skeleton.timings) == {"voronoi", "selection", "meshing", "curve"}  # curve: the 3D curve skeleton
 
 
 def test_union_of_capsules_gives_the_tree():
@@ -218,6 +218,10 @@ def test_skeleton_command_on_a_saved_field(tmp_path):
     # skeleton at the centre.
     mesh = read_skeleton_ply(tmp_path / "out" / "skeleton.ply")
     assert np.linalg.norm(mesh.vertices, axis=1).max() < 0.05
+    # Beside it, the curve skeleton (3D): the same balls here, a sphere's skeleton has no tube.
+    curve = read_skeleton_ply(tmp_path / "out" / "skeleton_curve.ply")
+    assert len(curve.vertices) == len(mesh.vertices) and summary["curve"]["file"] == "skeleton_curve.ply"
+    assert summary["curve"]["counts"]["junctions"] == 0
     np.testing.assert_allclose(mesh.radii, 0.25, atol=0.03)
     bad = subprocess.run([sys.executable, "-m", "drskel.skeleton", str(tmp_path / "field.npz"), "--delta", "-1"],
                          capture_output=True, text=True, timeout=600)

@@ -167,20 +167,45 @@ def extend_ends(mesh: SkeletalMesh, points, radii, delta: float) -> tuple[Skelet
                         edges=np.sort(np.asarray(edges, dtype=np.int64), axis=1), triangles=mesh.triangles), added
 
 
-def center_junctions(mesh: SkeletalMesh, points, radii) -> tuple[SkeletalMesh, int]:
-    """Move each junction ball to the largest candidate ball whose centre it holds.
+#: Vertices of each branch, after the junction, through which its axis line is fitted.
+#: Two, measured on the tuning shapes' fits (Y0, T0, X0 clean, Y0 noise; skeleton HD / D): 0.0063, 0.0101,
+#: 0.0052, 0.0055; three: 0.0063, 0.0169, 0.0057, 0.0116 (the arms bend); moving it on to the largest candidate
+#: within half its radius, as the radius peaks at a junction: 0.0086, 0.0063, 0.0135, 0.0144; the largest
+#: candidate in the whole junction ball instead of the lines: 0.028 on Y0 (it drifts along a fat arm).
+BRANCH_LINE_VERTICES = 2
 
-    Where tubes meet, the medial axis's junction is where its radius peaks (the largest ball inscribed in
-    the junction); the minimal cover is content with any ball that covers the junction's samples, often one
-    off-centre towards an arm, and the branches then meet away from the true junction. A junction -- a vertex
-    of degree >= 3 in no triangle -- takes the centre and radius of the candidate of largest radius within its
-    ball, when that is larger than its own; junctions that land on one candidate become one vertex (their
-    edges joined).
+
+def _branch_line(vertices: np.ndarray, neighbours: list, junction: int, first: int):
+    """(point, unit direction) of the line through the first vertices of the branch leaving ``junction``
+    by ``first`` (stopping at the next vertex of degree other than 2), or None for a single vertex."""
+    chain, previous, current = [first], junction, first
+    while len(chain) < BRANCH_LINE_VERTICES and len(neighbours[current]) == 2:
+        previous, current = current, next(v for v in neighbours[current] if v != previous)
+        if current == junction:
+            break
+        chain.append(current)
+    points = vertices[chain]
+    if len(points) == 1:
+        direction = points[0] - vertices[junction]
+    else:
+        direction = np.linalg.svd(points - points.mean(axis=0))[2][0]
+    norm = np.linalg.norm(direction)
+    return (points.mean(axis=0), direction / norm) if norm > 0 else None
+
+
+def center_junctions(mesh: SkeletalMesh, points, radii) -> tuple[SkeletalMesh, int]:
+    """Move each junction ball to where its branches' axes meet.
+
+    The minimal cover is content with any ball that covers a junction's samples, often one off-centre towards
+    an arm, and the branches then meet away from the true junction. For a junction -- a vertex of degree >= 3
+    in no triangle -- a line is fitted through the first ``BRANCH_LINE_VERTICES`` vertices of each branch
+    leaving it, and the point nearest all the lines (least squares) becomes its centre when it lies within
+    the junction's ball; its radius becomes that of the candidate nearest the new centre.
 
     Returns
     -------
     (SkeletalMesh, int)
-        The mesh and the number of junctions moved.
+        The mesh (same vertices, edges, triangles; junction centres and radii moved) and the number moved.
     """
     from scipy.spatial import cKDTree
 
@@ -189,32 +214,33 @@ def center_junctions(mesh: SkeletalMesh, points, radii) -> tuple[SkeletalMesh, i
     n = len(mesh.vertices)
     if len(points) == 0 or n == 0:
         return mesh, 0
-    degree = np.bincount(mesh.edges.ravel(), minlength=n)
+    neighbours = [[] for _ in range(n)]
+    for a, b in mesh.edges.tolist():
+        neighbours[a].append(b)
+        neighbours[b].append(a)
     in_triangle = np.zeros(n, dtype=bool)
     in_triangle[mesh.triangles.ravel()] = True
     vertices, radii_out = mesh.vertices.copy(), mesh.radii.copy()
-    target = np.arange(n)
-    landed: dict[int, int] = {}
     tree = cKDTree(points)
     moved = 0
-    for vertex in np.flatnonzero((degree >= 3) & ~in_triangle).tolist():
-        near = np.asarray(tree.query_ball_point(mesh.vertices[vertex], mesh.radii[vertex]), dtype=np.int64)
-        if len(near) == 0:
+    eye = np.eye(mesh.dim)
+    for vertex in range(n):
+        if len(neighbours[vertex]) < 3 or in_triangle[vertex]:
             continue
-        best = int(near[np.argmax(radii[near])])
-        if radii[best] <= mesh.radii[vertex]:
+        lines = [line for first in neighbours[vertex]
+                 if (line := _branch_line(mesh.vertices, neighbours, vertex, first)) is not None]
+        if len(lines) < 3:
             continue
+        normal = sum(eye - np.outer(d, d) for _, d in lines)
+        right = sum((eye - np.outer(d, d)) @ p for p, d in lines)
+        if np.linalg.cond(normal) > 1e6:
+            continue
+        centre = np.linalg.solve(normal, right)
+        if np.linalg.norm(centre - mesh.vertices[vertex]) > mesh.radii[vertex]:
+            continue
+        vertices[vertex] = centre
+        radii_out[vertex] = radii[tree.query(centre)[1]]
         moved += 1
-        if best in landed:
-            target[vertex] = landed[best]
-            continue
-        landed[best] = vertex
-        vertices[vertex], radii_out[vertex] = points[best], radii[best]
     if moved == 0:
         return mesh, 0
-    kept = target == np.arange(n)
-    index = np.cumsum(kept) - 1
-    edges = np.sort(index[target[mesh.edges]], axis=1)
-    edges = np.unique(edges[edges[:, 0] != edges[:, 1]], axis=0)
-    return SkeletalMesh(vertices=vertices[kept], radii=radii_out[kept], edges=edges,
-                        triangles=index[target[mesh.triangles]]), moved
+    return SkeletalMesh(vertices=vertices, radii=radii_out, edges=mesh.edges, triangles=mesh.triangles), moved
