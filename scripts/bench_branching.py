@@ -422,6 +422,11 @@ def _share(flags) -> str:
     return f"{sum(flags)}/{len(flags)}" if flags else "—"
 
 
+def _worst(values) -> float | None:
+    values = [v for v in values if isinstance(v, (int, float))]
+    return float(max(values)) if values else None
+
+
 def summary_rows(records: list[dict], seeds, conditions, methods) -> list[list]:
     """Per (condition, method): means and worst of the HDs, counts right, triangles on tubes, post time."""
     out = []
@@ -431,15 +436,17 @@ def summary_rows(records: list[dict], seeds, conditions, methods) -> list[list]:
                   and not r.get("error")]
             if not rs:
                 continue
-            out.append([name, method, len(rs), _mean(r["skel_hd"] for r in rs), max(r["skel_hd"] for r in rs),
+            counted = [r for r in rs if r.get("curve_branches") is not None]
+            out.append([name, method, len(rs), _mean(r["skel_hd"] for r in rs), _worst(r["skel_hd"] for r in rs),
                         _mean(r["skel_chamfer"] for r in rs), _mean(r["skel_fwd"] for r in rs),
-                        _mean(r["skel_bwd"] for r in rs), _mean(r["curve_hd"] for r in rs),
-                        max(r["curve_hd"] for r in rs), _mean(r["cand_hd"] for r in rs),
+                        _mean(r["skel_bwd"] for r in rs), _mean(r.get("curve_hd") for r in rs),
+                        _worst(r.get("curve_hd") for r in rs), _mean(r.get("cand_hd") for r in rs),
                         _share(r["curve_branches"] == r["true_branches"] and r["curve_ends"] == r["true_ends"]
-                               for r in rs),
-                        _share((r["b0"], r["b1"]) == (r["true_b0"], r["true_b1"]) for r in rs),
-                        sum(r["skel_tube_triangles"] for r in rs), sum(r["curve_tube_triangles"] for r in rs),
-                        _mean(r["post_s"] for r in rs)])
+                               for r in counted),
+                        _share((r["b0"], r["b1"]) == (r["true_b0"], r["true_b1"]) for r in counted),
+                        sum(r["skel_tube_triangles"] for r in counted) if counted else None,
+                        sum(r["curve_tube_triangles"] for r in counted) if counted else None,
+                        _mean(r.get("post_s") for r in rs)])
     return out
 
 
@@ -470,11 +477,12 @@ def report(records: list[dict], header_note: str) -> str:
         cells = [shape, name]
         for method in methods:
             r = next((r for r in records if (r["shape"], r["condition"], r["method"]) == (shape, name, method)), None)
-            if r is None or r.get("error"):
+            if r is None or r.get("error") or r.get("skel_hd") is None:
                 cells.append("—" if r is None else "error")
                 continue
-            cells.append(f"{r['skel_hd']:.4f} ({r['skel_fwd']:.4f}/{r['skel_bwd']:.4f}) "
-                         f"{r['curve_branches']}/{r['curve_ends']} ({r['true_branches']}/{r['true_ends']})")
+            counts = (f" {r['curve_branches']}/{r['curve_ends']} ({r['true_branches']}/{r['true_ends']})"
+                      if r.get("curve_branches") is not None else "")
+            cells.append(f"{r['skel_hd']:.4f} ({r['skel_fwd']:.4f}/{r['skel_bwd']:.4f}){counts}")
         rows.append(cells)
     out.append(tables.markdown_table(["shape", "condition"] + methods, rows))
     notes = tables.DOCS / "branching_notes.md"
@@ -517,6 +525,10 @@ def main() -> int:
     parser.add_argument("--sheet", action="store_true", help="also render the contact sheet (clean, first seed)")
     parser.add_argument("--quick", action="store_true", help="smoke test: one Y, tiny fit, 2000 points")
     parser.add_argument("--threads", type=int, default=1, help="Dr.Jit threads")
+    parser.add_argument("--write-inputs", type=Path, default=None, metavar="DIR",
+                        help="write each input (.xyz) and its truth (_truth.npy) for scripts/mcf_branching.py, stop")
+    parser.add_argument("--mcf", type=Path, default=None, metavar="CSV",
+                        help="mcf.csv of scripts/mcf_branching.py: CGAL's mean-curvature skeleton beside drskel's")
     args = parser.parse_args()
     out = args.out or tables.DOCS
     if args.quick and args.out is None:
@@ -526,8 +538,17 @@ def main() -> int:
             "exact normals, the `fast` fit, one Dr.Jit thread). *before*: the `fast` skeleton preset as it was; the "
             "other drskel columns add the clean-up steps of issue 16; *Coverage Axis*: Voronoi poles of the input, "
             "same selection and meshing, no clean-up.")
+    if args.write_inputs is not None:
+        args.write_inputs.mkdir(parents=True, exist_ok=True)
+        for shape, name in instances(args.seeds, args.families, args.conditions):
+            row = row_of(shape, name)
+            np.savetxt(args.write_inputs / f"{row.name}.xyz", np.hstack([row.cloud.points, row.cloud.normals]),
+                       fmt="%.9g")
+            np.save(args.write_inputs / f"{row.name}_truth.npy", row.truth)
+        return 0
+    mcf = _mcf_records(args.mcf) if args.mcf is not None else []
     if args.report_only:
-        (out / "branching.md").write_text(report(read_csv(csv_path), note))
+        (out / "branching.md").write_text(report(read_csv(csv_path) + mcf, note))
         return 0
 
     import drskel  # noqa: F401  (chooses the libLLVM before Dr.Jit loads)
@@ -565,13 +586,22 @@ def main() -> int:
                   flush=True)
         print(f"  {time.perf_counter() - tic:.0f} s, load {Path('/proc/loadavg').read_text().split()[0]}", flush=True)
     if not args.fit_only:
-        (out / "branching.md").write_text(report(records, note))
+        (out / "branching.md").write_text(report(records + mcf, note))
         if args.sheet:
             sheet_jobs = [(generate(f, args.seeds[0]), "clean") for f in args.families]
             contact_sheet(out / "branching_sheet.png", sheet_jobs, fit_config,
                           skeleton_preset("fast", **skeleton_base, **FINAL), args.fields,
                           out / "branching_renders")
     return 0
+
+
+def _mcf_records(path: Path) -> list[dict]:
+    """The records of ``scripts/mcf_branching.py``'s CSV, with the fields the report needs."""
+    records = []
+    for record in read_csv(path):
+        family = record["shape"].rstrip("0123456789")
+        records.append({**record, "family": family, "seed": int(record["shape"][len(family):])})
+    return records
 
 
 def _is_cached(shape: Shape, name: str, fit_config, fields: Path | None, count: int) -> bool:
