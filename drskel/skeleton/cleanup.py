@@ -173,6 +173,10 @@ def extend_ends(mesh: SkeletalMesh, points, radii, delta: float) -> tuple[Skelet
 #: within half its radius, as the radius peaks at a junction: 0.0086, 0.0063, 0.0135, 0.0144; the largest
 #: candidate in the whole junction ball instead of the lines: 0.028 on Y0 (it drifts along a fat arm).
 BRANCH_LINE_VERTICES = 2
+#: The lines must pass, root-mean-square, within this fraction of the junction's radius of their meeting point.
+#: Without this test a ring's junction with its connector (curved branches) moved off the axis: loops1 0.012 ->
+#: 0.030 of the diagonal; at 0.25 it stays (0.012) and T0, X0 keep their gain (0.010, 0.005); at 0.1 T0 loses it.
+MEET = 0.25
 
 
 def _branch_line(vertices: np.ndarray, neighbours: list, junction: int, first: int):
@@ -237,6 +241,10 @@ def center_junctions(mesh: SkeletalMesh, points, radii) -> tuple[SkeletalMesh, i
             continue
         centre = np.linalg.solve(normal, right)
         if np.linalg.norm(centre - mesh.vertices[vertex]) > mesh.radii[vertex]:
+            continue
+        # Lines that do not meet (curved branches, a ring's junction) give no junction point.
+        miss = np.sqrt(np.mean([np.sum(((eye - np.outer(d, d)) @ (centre - p)) ** 2) for p, d in lines]))
+        if miss > MEET * mesh.radii[vertex]:
             continue
         vertices[vertex] = centre
         radii_out[vertex] = radii[tree.query(centre)[1]]
