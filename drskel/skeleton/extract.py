@@ -20,6 +20,7 @@ from drskel.eval.metrics import betti_numbers
 from drskel.io.atomic import write_json
 from drskel.io.clouds import Normalization
 from drskel.io.skeleton_files import (
+    write_curve_ply,
     write_points_ply,
     write_skeleton_obj,
     write_skeleton_ply,
@@ -30,6 +31,15 @@ from drskel.skeleton.candidates import (
     merge_candidates,
     trace_candidates,
     voronoi_pole_candidates,
+)
+from drskel.skeleton.cleanup import center_junctions, extend_ends, prune_ligatures
+from drskel.skeleton.curves import (
+    KIND_NAMES,
+    SHEET_FLATNESS,
+    CurveSkeleton,
+    collapse_tubes,
+    curve_skeleton,
+    graph_counts,
 )
 from drskel.skeleton.meshing import (
     SkeletalMesh,
@@ -64,7 +74,9 @@ class Skeleton:
     mesh : SkeletalMesh
         The skeletal mesh: the selected balls (vertices, radii, edges, triangles) in the order
         of ``selection.indices``, then the candidates added to join its pieces (``connect``),
-        less the end balls pruned from corners (``prune_angle``).
+        less the end balls pruned from corners (``prune_angle``) and the ligatures (``ligature``); in 3D with
+        ``collapse_tubes``, the triangles on tubes collapsed into edges; with ``extend_ends``, the candidates
+        that extend its ends appended.
     delta : float
         The coverage dilation used.
     bridged : numpy.ndarray, shape (M,), bool
@@ -73,10 +85,16 @@ class Skeleton:
     timings : dict
         Wall seconds per stage.
     pruned : int
-        Balls removed from the skeleton's ends as corner spurs (``prune_angle``).
+        Balls removed from the skeleton's ends as corner spurs (``prune_angle``) or ligatures (``ligature``).
     unsupported : int
         Surface samples skipped as pieces of the zero level set away from the input
         (``support_distance``); they are not in ``samples``.
+    collapsed : int
+        Tube triangles collapsed into edges (``collapse_tubes``).
+    curve : CurveSkeleton or None
+        3D: the curve skeleton of ``mesh`` (:func:`drskel.skeleton.curves.curve_skeleton`, at the
+        ``collapse_tubes`` flatness, or :data:`~drskel.skeleton.curves.SHEET_FLATNESS` when that is off);
+        None in 2D.
     """
 
     samples: SurfaceSamples
@@ -88,6 +106,8 @@ class Skeleton:
     timings: dict
     pruned: int = 0
     unsupported: int = 0
+    collapsed: int = 0
+    curve: CurveSkeleton | None = None
 
     @property
     def betti(self) -> tuple[int, int]:
@@ -157,7 +177,7 @@ def coverage_delta(config: SkeletonConfig, samples: SurfaceSamples) -> float:
 
 def skeleton_from_candidates(
     samples: SurfaceSamples, candidates: Candidates, config: SkeletonConfig = SkeletonConfig(), timings=None,
-    bridged: np.ndarray | None = None, sdf=None,
+    bridged: np.ndarray | None = None, sdf=None, selection: Selection | None = None,
 ) -> Skeleton:
     """Coverage selection and skeletal mesh of given candidates: the stages after the tracing.
 
@@ -168,6 +188,8 @@ def skeleton_from_candidates(
     that change the topology are (:func:`drskel.skeleton.meshing.closed_skeletal_mesh`), with
     ``2 * config.closing`` as the gaps' link length. ``sdf``, the field (optional), tells
     :func:`drskel.skeleton.meshing.connect_components` which candidates see each other inside the shape.
+    ``selection``, the cover of these samples and candidates at this delta from an earlier call, is reused
+    instead of solved again (e.g. to compare meshing and clean-up settings).
     """
     timings = {} if timings is None else timings
     bridged = np.zeros(len(samples), dtype=bool) if bridged is None else np.asarray(bridged, dtype=bool)
@@ -175,17 +197,18 @@ def skeleton_from_candidates(
         raise InputError(f"bridged: expected one flag per sample, shape ({len(samples)},), got {bridged.shape}")
 
     delta = coverage_delta(config, samples)
-    selection = _timed(
-        timings,
-        "selection",
-        select_cover,
-        samples.points,
-        candidates.points,
-        candidates.radius,
-        delta,
-        time_limit=config.time_limit,
-        mip_gap=config.mip_gap,
-    )
+    if selection is None:
+        selection = _timed(
+            timings,
+            "selection",
+            select_cover,
+            samples.points,
+            candidates.points,
+            candidates.radius,
+            delta,
+            time_limit=config.time_limit,
+            mip_gap=config.mip_gap,
+        )
     chosen = selection.indices
     balls = candidates.points[chosen], candidates.radius[chosen]
     if bridged.any():
@@ -197,16 +220,30 @@ def skeleton_from_candidates(
     if config.connect:
         mesh, _ = _timed(timings, "connecting", connect_components, mesh, candidates.points, candidates.radius, chosen,
                          sdf, delta, config.closing)
+    collapsed = 0
+    if config.collapse_tubes > 0 and mesh.dim == 3:  # before the end tests: a tube's end is then an edge's end
+        mesh, collapsed = _timed(timings, "collapsing", collapse_tubes, mesh, samples.points, samples.normals, delta,
+                                 config.collapse_tubes)
     pruned = 0
     if config.prune_angle > 0:
         mesh, pruned = _timed(timings, "pruning", prune_corner_spurs, mesh, samples.points, samples.normals, delta,
                               config.prune_angle)
+    if config.ligature > 0:
+        mesh, ligatures = _timed(timings, "ligatures", prune_ligatures, mesh, samples.points, delta, config.ligature)
+        pruned += ligatures
+    if config.center_junctions:
+        mesh, _ = _timed(timings, "centring", center_junctions, mesh, candidates.points, candidates.radius)
+    if config.extend_ends:  # last: the ends that the tests above kept
+        mesh, _ = _timed(timings, "extending", extend_ends, mesh, candidates.points, candidates.radius, delta)
+    curve = (_timed(timings, "curve", curve_skeleton, mesh, samples.points, samples.normals, delta,
+                    config.collapse_tubes or SHEET_FLATNESS) if mesh.dim == 3 else None)
     log.info(
         "skeleton: %d samples (%d bridged), %d candidates, %d balls (%d pruned), %d edges, %d triangles (%.2f s)",
         len(samples), np.count_nonzero(bridged), len(candidates), len(mesh.vertices), pruned, len(mesh.edges),
         len(mesh.triangles), sum(timings.values()),
     )
-    return Skeleton(samples, candidates, selection, mesh, delta, bridged, timings, pruned)
+    return Skeleton(samples, candidates, selection, mesh, delta, bridged, timings, pruned, collapsed=collapsed,
+                    curve=curve)
 
 
 def coverage_axis(points, normals, config: SkeletonConfig = SkeletonConfig()) -> Skeleton:
@@ -230,6 +267,9 @@ def coverage_axis(points, normals, config: SkeletonConfig = SkeletonConfig()) ->
 
 def write_skeleton(out_dir: str | Path, skeleton: Skeleton, normalization: Normalization | None = None) -> dict:
     """Write skeleton.ply/.obj, candidates.ply, surface_samples.ply and skeleton.json in input coordinates.
+
+    In 3D also ``skeleton_curve.ply`` (:func:`drskel.io.skeleton_files.write_curve_ply`), its ends and
+    junctions (vertex indices of that file) and its branch counts in ``skeleton.json``'s ``curve``.
 
     Returns the summary written to ``skeleton.json``.
     """
@@ -278,5 +318,18 @@ def write_skeleton(out_dir: str | Path, skeleton: Skeleton, normalization: Norma
         "criterion": candidates.criterion,
         "timings_s": skeleton.timings,
     }
+    if skeleton.curve is not None:
+        curve = skeleton.curve
+        write_curve_ply(out / "skeleton_curve.ply", to_points(curve.mesh.vertices), to_length(curve.mesh.radii),
+                        curve.mesh.edges, curve.mesh.triangles, curve.kind)
+        summary["counts"]["triangles_collapsed"] = skeleton.collapsed
+        summary["curve"] = {
+            "file": "skeleton_curve.ply",
+            "kinds": {name: code for code, name in KIND_NAMES.items()},
+            "ends": curve.ends.tolist(),
+            "junctions": [junction.tolist() for junction in curve.junctions],
+            "tube_triangles_collapsed": curve.collapsed,
+            "counts": graph_counts(curve.mesh),
+        }
     write_json(out / "skeleton.json", summary)
     return summary
