@@ -11,16 +11,14 @@ from pathlib import Path
 import numpy as np
 
 from drskel.morph.shapes import surface_points
+from drskel.viz import frames as viz_frames
+from drskel.viz.frames import box_coordinates, frame_name, write_mesh_ply
 
 log = logging.getLogger(__name__)
 
 
 def frame_times(frames: int) -> np.ndarray:
     return np.linspace(0.0, 1.0, frames)
-
-
-def frame_name(t: float) -> str:
-    return f"t_{t:.2f}"
 
 
 def grid_values(morph, t: float, resolution: int) -> np.ndarray:
@@ -31,16 +29,12 @@ def grid_values(morph, t: float, resolution: int) -> np.ndarray:
     return morph.values(points, t)[0].reshape((resolution,) * morph.dim)
 
 
-def _to_box(index_coords: np.ndarray, resolution: int) -> np.ndarray:
-    return -1.0 + (index_coords + 0.5) * 2.0 / resolution
-
-
 def contours_2d(values: np.ndarray) -> list[np.ndarray]:
     """The zero contours of a 2D grid of f, in box coordinates (x, y)."""
     from skimage.measure import find_contours
 
     resolution = values.shape[0]
-    return [_to_box(c, resolution) for c in find_contours(values, 0.0)]
+    return [box_coordinates(c, resolution) for c in find_contours(values, 0.0)]
 
 
 def write_svg(path: Path, contours: list[np.ndarray], size: int = 400) -> None:
@@ -51,20 +45,6 @@ def write_svg(path: Path, contours: list[np.ndarray], size: int = 400) -> None:
                     for c in contours)
     path.write_text(f'<svg xmlns="http://www.w3.org/2000/svg" width="{size}" height="{size}" '
                     f'viewBox="0 0 {size} {size}"><rect width="100%" height="100%" fill="white"/>{paths}</svg>\n')
-
-
-def write_mesh_ply(path: Path, values: np.ndarray) -> int:
-    """Marching cubes of f = 0 (scikit-image) as a PLY mesh in box coordinates; returns the face count."""
-    import trimesh
-    from skimage.measure import marching_cubes
-
-    resolution = values.shape[0]
-    if not (values.min() < 0 < values.max()):
-        trimesh.Trimesh(np.zeros((0, 3)), np.zeros((0, 3), int)).export(path)
-        return 0
-    vertices, faces, _, _ = marching_cubes(values, 0.0)
-    trimesh.Trimesh(_to_box(vertices, resolution), faces[:, ::-1], process=False).export(path)
-    return len(faces)
 
 
 def write_frames(out: Path, morph, times, resolution: int, skeletons: list | None = None) -> dict:
@@ -229,26 +209,14 @@ def topology_changes(skeletons: list) -> list[dict]:
 def film_strip(out: Path, morph, times, size: int = 192, skeletons: list | None = None) -> None:
     """3D: each frame sphere-traced by drskel's Mitsuba integrator (the slice f(., t) as a field), labelled with
     t and its skeleton's Betti numbers: film.png and morph.gif."""
-    from PIL import Image, ImageDraw
-
-    from drskel.viz.render import render_sdf
-
     frames = []
-    for t in times:
-        image = render_sdf(morph.at(t), view_direction=(1.0, 0.8, 0.6), size=(size, size))
-        srgb = np.where(image <= 0.0031308, 12.92 * image, 1.055 * np.power(np.clip(image, 0, None), 1 / 2.4) - 0.055)
-        frame = Image.fromarray((np.clip(srgb, 0, 1) * 255).astype(np.uint8))
+    for k, t in enumerate(times):
         label = f"t = {t:.2f}"
-        skeleton = skeletons[len(frames)] if skeletons else None
+        skeleton = skeletons[k] if skeletons else None
         if skeleton is not None:
             label += f"  b = {tuple(skeleton['betti'])}"
-        ImageDraw.Draw(frame).text((4, 4), label, fill=(0, 0, 0))
-        frames.append(frame)
-    strip = Image.new("RGB", (size * len(frames), size), "white")
-    for k, frame in enumerate(frames):
-        strip.paste(frame, (k * size, 0))
-    strip.save(out / "film.png")
-    frames[0].save(out / "morph.gif", save_all=True, append_images=frames[1:] + frames[-2:0:-1], duration=120, loop=0)
+        frames.append((morph.at(t), label))
+    viz_frames.film_strip(out / "film.png", frames, size, gif=out / "morph.gif")
 
 
 def gif_2d(out: Path, morph, times, resolution: int = 192) -> None:
