@@ -95,11 +95,53 @@ def cpu_model() -> str:
     return describe()
 
 
-def run_case(case: str, overrides: dict, out: Path, threads: int) -> dict:
+def cached_fit(shapes, config, folder: Path):
+    """A fit of ``shapes`` with ``config``, from ``folder`` when the same fit (config, shapes and their poses)
+    was made before, else fitted and stored there: the baseline of every attempt at a Killing setting is the
+    same fit. Returns the result and the wall time of the fit that made it."""
+    import hashlib
+
     from drskel.nn.loop import Progress
-    from drskel.template import metrics
-    from drskel.template.config import TemplateConfig
     from drskel.template.fit import fit_template
+    from drskel.template.result import load_template
+
+    key = json.dumps([dataclasses.asdict(config), [(s.name, s.pose) for s in shapes]], default=float)
+    path = folder / f"{hashlib.sha1(key.encode()).hexdigest()[:16]}.npz"
+    if path.exists():
+        print(f"cached fit {path}", flush=True)
+        return load_template(path), json.loads(path.with_suffix(".json").read_text())["wall_seconds"]
+    tic = time.perf_counter()
+    result = fit_template(shapes, config, callback=Progress(config.steps))
+    seconds = time.perf_counter() - tic
+    folder.mkdir(parents=True, exist_ok=True)
+    result.save(path)
+    path.with_suffix(".json").write_text(json.dumps({"wall_seconds": seconds, "load": os.getloadavg(),
+                                                     "key": json.loads(key)}, default=float))
+    return result, seconds
+
+
+def parse_settings(items) -> dict:
+    """``--set NAME=VALUE`` options -> TemplateConfig overrides (typed by the field's annotation)."""
+    import typing
+
+    from drskel.template.config import TemplateConfig
+
+    hints = typing.get_type_hints(TemplateConfig)
+    settings = {}
+    for item in items or []:
+        name, _, text = item.partition("=")
+        if name not in hints:
+            raise SystemExit(f"--set {item}: no TemplateConfig field {name!r}")
+        kind = hints[name]
+        kind = next((a for a in typing.get_args(kind) if a is not type(None)), kind)
+        settings[name] = text.lower() in ("1", "true", "yes") if kind is bool else kind(text)
+    return settings
+
+
+def run_case(case: str, overrides: dict, out: Path, threads: int, fit_only: str | None = None,
+             cache: Path | None = None) -> dict | None:
+    from drskel.template import metrics
+    from drskel.template.config import TemplateConfig, baseline_of
     from drskel.template.outputs import run_metrics, write_outputs
 
     backend.init("llvm", threads)
@@ -112,10 +154,12 @@ def run_case(case: str, overrides: dict, out: Path, threads: int) -> dict:
               "cpu": cpu_model(), "cores": os.cpu_count(), "threads": threads, "load_before": os.getloadavg(),
               "runs": {}}
     runs = {}
-    for name, w in (("killing", config.w_killing), ("no_killing", 0.0)):
-        tic = time.perf_counter()
-        result = fit_template(shapes, dataclasses.replace(config, w_killing=w), callback=Progress(config.steps))
-        seconds = time.perf_counter() - tic
+    for name, run_config in (("killing", config), ("no_killing", baseline_of(config))):
+        if fit_only not in (None, name):
+            continue
+        result, seconds = cached_fit(shapes, run_config, cache or out / "fits")
+        if fit_only is not None:
+            return None
         summary = run_metrics(result, shapes)
         summary["wall_seconds"] = seconds
         if shapes[0].dim == 3:
@@ -219,6 +263,12 @@ def main(argv=None) -> int:
     parser.add_argument("--out", type=Path, default=ROOT / "out" / "bench_template")
     parser.add_argument("--threads", type=int, default=1)
     parser.add_argument("--steps", type=int, default=None, help="override the cases' step count")
+    parser.add_argument("--set", action="append", metavar="NAME=VALUE",
+                        help="a TemplateConfig setting on top of the case's (repeatable)")
+    parser.add_argument("--cache", type=Path, default=None,
+                        help="folder of the cached fits (default: OUT/fits); attempts in other --out folders can share it")
+    parser.add_argument("--fit-only", choices=("killing", "no_killing"), default=None,
+                        help="only fit (and cache in OUT/fits) this run of the case, measuring nothing")
     parser.add_argument("--report", action="store_true", help="print the table of the JSONs in --out")
     parser.add_argument("--encode-only", action="store_true",
                         help="squares8: encode the held-out pose again with the saved networks (no fit)")
@@ -227,9 +277,11 @@ def main(argv=None) -> int:
     if args.encode_only:
         encode_again("squares8", args.out, args.threads)
         args.report = True
-    overrides = {} if args.steps is None else {"steps": args.steps}
+    overrides = {**({} if args.steps is None else {"steps": args.steps}), **parse_settings(args.set)}
     for case in [] if args.encode_only else (args.case or ([] if args.report else sorted(CASES))):
-        run_case(case, overrides, args.out, args.threads)
+        run_case(case, overrides, args.out, args.threads, args.fit_only, args.cache)
+    if args.fit_only:
+        return 0
     text = report(args.out)
     (args.out / "report.md").write_text(text + "\n")
     print(text)

@@ -169,6 +169,46 @@ def test_each_loss_term_gradient_through_the_unrolled_rk4(term, buffer, sdf):
     check_parameter_gradient(loss_of, params[buffer], count=12, what=f"{term} wrt {buffer}")
 
 
+def test_the_scheduled_sharpness_reconstruction_gradient_matches_finite_differences():
+    model = small_model(ode_steps=2)
+    config = TemplateConfig(code_dim=CODE_DIM, sharpness=40.0, sharpness_initial=4.0, steps=11)
+    sharpness = losses.sharpness_at(config, 2)
+    assert 4.0 < sharpness < 40.0
+    params = {"template": random_params(model.template, 3), "velocity": random_params(model.velocity, 4),
+              "codes": np.random.default_rng(5).normal(0, 0.5, 2 * CODE_DIM)}
+    points, targets = batch(model)
+    weights = {"recon": 1.0, "killing": 0.0, "code": 0.0}
+    for buffer in ("template", "velocity"):
+        def loss_of(flat):
+            buffers = {name: flat if name == buffer else flat64(values) for name, values in params.items()}
+            return step_loss(model, config, buffers["template"], buffers["velocity"], buffers["codes"], points,
+                             targets, 2, weights, sharpness)[0]
+
+        check_parameter_gradient(loss_of, params[buffer], count=12, what=f"recon at sharpness {sharpness:.1f} "
+                                 f"wrt {buffer}")
+
+
+def test_schedules_of_the_killing_weight_and_the_sharpness():
+    config = TemplateConfig(steps=101, w_killing=3.0, w_killing_final=1.0, sharpness=100.0, sharpness_initial=10.0,
+                            sharpness_ramp=0.5)
+    assert losses.weights_of(config, 0)["killing"] == pytest.approx(3.0)
+    assert losses.weights_of(config, 50)["killing"] == pytest.approx(2.0)
+    assert losses.weights_of(config, 100)["killing"] == pytest.approx(1.0)
+    assert losses.sharpness_at(config, 0) == pytest.approx(10.0)
+    assert losses.sharpness_at(config, 25) == pytest.approx(10.0 ** 1.5)  # geometric
+    assert losses.sharpness_at(config, 50) == losses.sharpness_at(config, 100) == pytest.approx(100.0)
+    constant = TemplateConfig(steps=101)
+    assert {losses.weights_of(constant, k)["killing"] for k in (0, 50, 100)} == {constant.w_killing}
+    assert {losses.sharpness_at(constant, k) for k in (0, 50, 100)} == {constant.sharpness}
+    from drskel.template.config import baseline_of
+
+    assert baseline_of(config).w_killing == 0 and baseline_of(config).w_killing_final is None
+    with pytest.raises(InputError, match="w_killing_final"):
+        TemplateConfig(w_killing=0.0, w_killing_final=1.0)
+    with pytest.raises(InputError, match="sharpness_ramp"):
+        TemplateConfig(sharpness_ramp=0.0)
+
+
 def test_square_sdf_and_boundary():
     s = square(0.1, -0.2, 30.0, side=0.5)
     rng = np.random.default_rng(0)
@@ -283,14 +323,28 @@ def test_bad_inputs_exit_2_with_one_line(tmp_path, capsys, argv, message):
     assert len(err) == 1 and message in err[0], err
 
 
-def test_a_3d_run_on_two_cubes(tmp_path):
-    from drskel.template.pipeline import learn
+def test_a_3d_run_on_two_cubes_writes_frames_and_renders_over_t(tmp_path):
+    from drskel.cli.template import main
+    from drskel.io.ply import read_ply
+    from drskel.template.outputs import TIMES
+    from drskel.viz.frames import frame_name
 
-    config = TemplateConfig(steps=3, points=32, pool=64, width=8, velocity_width=8, depth=2, ode_steps=2, code_dim=2)
-    learned = learn(["cubes"], config, tmp_path / "cubes", resolution=32)
-    metrics = learned.summary["runs"]["killing"]
-    assert len(metrics["reconstruction_iou"]) == 2 and len(metrics["kabsch_rms"]) == 2
-    assert learned.result.dim == 3 and (tmp_path / "cubes" / "killing" / "template_field.npz").exists()
+    out = tmp_path / "cubes"
+    assert main([*TINY, "cubes", "--compare", "--out", str(out)]) == 0
+    summary = json.loads((out / "metrics.json").read_text())
+    for run in ("killing", "no_killing"):
+        metrics = summary["runs"][run]
+        assert len(metrics["reconstruction_iou"]) == 2 and len(metrics["kabsch_rms"]) == 2
+        assert (out / run / "template_field.npz").exists()
+        for index in range(2):  # marching cubes of I(., z_i, t) at every t, readable by drskel's PLY reader
+            for t in TIMES:
+                mesh = read_ply(out / run / f"frames_{index}" / f"{frame_name(t)}.ply")
+                assert set(mesh) >= {"vertex", "face"}
+    from PIL import Image
+
+    # the 3D Figure 1: a row per run and shape, a column per t and the shape itself
+    width, height = Image.open(out / "figure1.png").size
+    assert width == 160 * (len(TIMES) + 1) and height > 4 * 160
     s = dataset("cubes")[1]
     assert np.abs(s.signed_distance(s.boundary(100, np.random.default_rng(0)))).max() < 1e-12
 

@@ -34,6 +34,10 @@ class TemplateConfig:
     sharpness: float = option(
         100.0, "occupancy: the template's occupancy is sigmoid(-sharpness f) [DSB's sigmoid] with f an SDF-scaled "
         "network (a fixed factor: Adam's steps would take long to grow a steep logit)")
+    sharpness_initial: float | None = option(
+        None, "occupancy: the sharpness at step 0, raised geometrically to sharpness over the first sharpness_ramp "
+        "of the steps (coarse to fine: a smooth occupancy pulls shapes far from the template; unset: constant)")
+    sharpness_ramp: float = option(0.5, "fraction of the steps over which the sharpness rises from sharpness_initial")
     code_init: float = option(1.0, "standard deviation of the initial codes (distinct codes give distinct flows)")
     ode_steps: int = option(8, "fixed RK4 steps from t = 0 (shape) to t = 1 (template) [NDF]")
     sdf: bool = option(False, "learn a signed distance template (clamped L1 [DeepSDF]) instead of occupancy (BCE [DSB])")
@@ -50,6 +54,9 @@ class TemplateConfig:
     # --- loss weights
     w_recon: float = option(1.0, "weight of the reconstruction loss (BCE on occupancy [DSB], or the SDF loss)")
     w_killing: float = option(1.0, "weight of the Killing energy of the flow [DSB] (0: the unregularised baseline)")
+    w_killing_final: float | None = option(
+        None, "weight of the Killing energy at the last step, reached from w_killing by a cosine over the steps "
+        "(unset: w_killing throughout)")
     w_code: float = option(1e-4, "weight of the codes' L2 prior mean |z|^2 [DeepSDF]")
     # --- encoding an unseen shape (code only, networks frozen)
     encode_steps: int = option(600, "Adam steps of each start of the code-only optimisation of encode()")
@@ -78,7 +85,20 @@ class TemplateConfig:
         for name in ("w_recon", "w_killing", "w_code", "velocity_init", "code_init"):
             if not getattr(self, name) >= 0:
                 raise InputError(f"{name}: expected a number >= 0, got {getattr(self, name)!r}")
+        if self.w_killing_final is not None and not (self.w_killing > 0 and self.w_killing_final > 0):
+            raise InputError(f"w_killing_final: expected a number > 0 with w_killing > 0 (a weight reaching 0 "
+                             f"would change the step's kernels), got {self.w_killing_final!r} with w_killing "
+                             f"{self.w_killing!r}")
+        if self.sharpness_initial is not None and not self.sharpness_initial > 0:
+            raise InputError(f"sharpness_initial: expected a positive number, got {self.sharpness_initial!r}")
+        if not 0 < self.sharpness_ramp <= 1:
+            raise InputError(f"sharpness_ramp: expected a fraction in (0, 1], got {self.sharpness_ramp!r}")
         if not 0 <= self.near_fraction <= 1:
             raise InputError(f"near_fraction: expected a fraction in [0, 1], got {self.near_fraction!r}")
         if not 0 < self.extent < 1:
             raise InputError(f"extent: expected a value in (0, 1), got {self.extent!r}")
+
+
+def baseline_of(config: TemplateConfig) -> TemplateConfig:
+    """The same fit without the Killing term (the unregularised baseline)."""
+    return dataclasses.replace(config, w_killing=0.0, w_killing_final=None)

@@ -44,12 +44,11 @@ def fit_template(shapes: Sequence[Shape], config: TemplateConfig = TemplateConfi
     model = model_of(config, dim)
     count = len(shapes)
     pools = Pools(shapes, config)
-    weights = losses.weights_of(config)
 
     def step_of(step, params, rng):
         points, targets = pools.batch(rng)
         return step_loss(model, config, params["template"], params["velocity"], params["codes"], points, targets,
-                         count, weights)
+                         count, losses.weights_of(config, step), losses.sharpness_at(config, step))
 
     initial = initial_buffers(model, config, count)
     result = run_adam(initial, step_of, config.steps, lr_of(config, config.steps), losses.TERMS,

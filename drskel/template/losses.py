@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import drjit as dr
 
+from drskel.nn.schedules import cosine_lr
 from drskel.template.config import TemplateConfig
 
 TERMS = ("recon", "killing", "code")
@@ -37,5 +38,19 @@ def code_prior(rows: list):
     return sum(dr.sum(row * row) for row in rows) / len(rows)
 
 
-def weights_of(config: TemplateConfig) -> dict[str, float]:
-    return {"recon": config.w_recon, "killing": config.w_killing, "code": config.w_code}
+def sharpness_at(config: TemplateConfig, step: int) -> float:
+    """The occupancy's sharpness at ``step``: from ``sharpness_initial`` geometrically to ``sharpness`` over the
+    first ``sharpness_ramp`` of the steps, then constant (constant without ``sharpness_initial``)."""
+    if config.sharpness_initial is None:
+        return config.sharpness
+    progress = min(step / max(config.sharpness_ramp * (config.steps - 1), 1.0), 1.0)
+    return config.sharpness_initial * (config.sharpness / config.sharpness_initial) ** progress
+
+
+def weights_of(config: TemplateConfig, step: int = 0) -> dict[str, float]:
+    """The terms' weights at ``step`` of ``config.steps`` (the Killing weight's cosine schedule when
+    ``w_killing_final`` is set)."""
+    killing = config.w_killing
+    if config.w_killing_final is not None:
+        killing = cosine_lr(step, config.steps, config.w_killing, config.w_killing_final)
+    return {"recon": config.w_recon, "killing": killing, "code": config.w_code}

@@ -87,6 +87,51 @@ def decoding_tiles(runs: Mapping[str, TemplateResult], shapes: Sequence[Shape], 
     return tiles
 
 
+def traceable(values: np.ndarray):
+    """A (R, R, R) grid of f ([iz, iy, ix] over the cell centres of the box) as a field the sphere tracer
+    takes: divided by its largest gradient norm when above 1 (a distance bound, as :attr:`TemplateResult.template`
+    does for the template)."""
+    from drskel.fields.grid import GridField
+
+    field = GridField(values)
+    return GridField(values / max(field.lipschitz, 1.0))
+
+
+def shapes_bounds(shapes: Sequence[Shape], margin: float = 0.1) -> tuple:
+    """The box around every shape (their boundary samples), by ``margin``, inside [-1, 1]^d: one framing for all
+    renders, so the motion shows."""
+    samples = np.concatenate([s.boundary(4096, np.random.default_rng(0)) for s in shapes])
+    lo = np.maximum(samples.min(axis=0) - margin, -1.0)
+    hi = np.minimum(samples.max(axis=0) + margin, 1.0)
+    return tuple(lo.tolist()), tuple(hi.tolist())
+
+
+def decoding_frames_3d(work: Path, runs: Mapping[str, TemplateResult], shapes: Sequence[Shape], times=TIMES,
+                       resolution: int = 64, size: int = 160) -> list[tuple[np.ndarray, str]]:
+    """3D Figure 1: for each run and shape, I(·, z_i, t) on a resolution^3 grid at each t, written as
+    ``<run>/frames_<i>/t_X.ply`` (marching cubes), and the tiles of its sphere-traced renders (drskel's Mitsuba
+    integrator on the sampled grid), the shape itself last."""
+    from drskel.viz.frames import frame_name, render_frames, write_mesh_ply
+
+    points = grid_points(3, resolution)
+    bounds = shapes_bounds(shapes)
+    tiles = []
+    for run, result in runs.items():
+        for index, shape in enumerate(shapes):
+            folder = work / run / f"frames_{index}"
+            folder.mkdir(parents=True, exist_ok=True)
+            fields, captions = [], []
+            for t in times:
+                values = result.decode(index, t, resolution=resolution)
+                write_mesh_ply(folder / f"{frame_name(t)}.ply", values.transpose(2, 1, 0))  # [ix, iy, iz]
+                fields.append(traceable(values))
+                captions.append(f"{run}, shape {index}\nt = {t:g}")
+            fields.append(traceable(shape.signed_distance(points).reshape((resolution,) * 3)))
+            captions.append(f"{run}, shape {index}\nthe shape")
+            tiles += list(zip(render_frames(fields, size, bounds=bounds), captions))
+    return tiles
+
+
 def deformed_grid_image(result: TemplateResult, index: int, shape: Shape, size: int = 256, lines: int = 17,
                         samples: int = 64) -> np.ndarray:
     """The warp at t = 1: the template's grid lines carried by the inverse flow into the shape's space,
@@ -170,6 +215,9 @@ def write_outputs(out: Path, runs: Mapping[str, TemplateResult], shapes: Sequenc
         if figures and all(r.dim == 2 for r in runs.values()):
             contact_sheet(work / "figure1.png", decoding_tiles(runs, shapes, resolution=min(resolution, 128)),
                           columns=len(TIMES), tile=128)
+        elif figures:
+            tiles = decoding_frames_3d(work, runs, shapes, resolution=max(resolution // 4, 8))
+            contact_sheet(work / "figure1.png", tiles, columns=len(TIMES) + 1, tile=160)
         write_json(work / "metrics.json", summary)
     log.info("wrote %s", out)
     return summary

@@ -16,7 +16,7 @@ from typing import Callable, Sequence
 
 from drskel.errors import InputError
 from drskel.nn.loop import Checkpoint
-from drskel.template.config import TemplateConfig
+from drskel.template.config import TemplateConfig, baseline_of
 from drskel.template.fit import fit_template
 from drskel.template.outputs import write_outputs
 from drskel.template.result import TemplateResult, load_template
@@ -52,7 +52,7 @@ def run_configs(config: TemplateConfig, compare: bool) -> dict[str, TemplateConf
     if not compare:
         return {REGULARISED if config.w_killing > 0 else BASELINE: config}
     regularised = config if config.w_killing > 0 else dataclasses.replace(config, w_killing=TemplateConfig.w_killing)
-    return {REGULARISED: regularised, BASELINE: dataclasses.replace(config, w_killing=0.0)}
+    return {REGULARISED: regularised, BASELINE: baseline_of(config)}
 
 
 def learn(sources: Sequence[str] | Sequence[Shape], config: TemplateConfig = TemplateConfig(), out: Path | None = None,
