@@ -51,41 +51,60 @@ CASES = {
     "squares": dict(ode_steps=4),
     "squares8": dict(points=512, ode_steps=4, steps=1600, w_killing=3.0),
     "spot2": dict(ode_steps=4),
+    "spot8": dict(points=512, ode_steps=4, steps=1600),
 }
 #: The 3D case: the shipped mesh (normalised to a half-extent of 0.3) under two rigid poses, the second turned by
 #: 30° about (1, 1, 1), as the two squares.
 MESH = ROOT.parent / "shared" / "data" / "meshes" / "spot.obj"
 SPOT_POSES = (((1.0, 0.0, 0.0), 0.0, (-0.3, -0.2, 0.0)), ((1.0, 1.0, 1.0), 30.0, (0.3, 0.25, 0.1)))
+#: Cases with a held-out last shape, encoded by a code-only optimisation.
+HELD_OUT = ("squares8", "spot8")
+
+
+def spot8_poses(seed: int = 8) -> list[tuple]:
+    """8 random rigid poses like the squares': offsets uniform in [-0.3, 0.3]^3, rotations by an angle uniform in
+    [-30°, 30°] about a uniformly random axis."""
+    rng = np.random.default_rng(seed)
+    axes = rng.normal(size=(8, 3))
+    return [(tuple(axis), float(angle), tuple(offset))
+            for axis, angle, offset in zip(axes, rng.uniform(-30.0, 30.0, 8), rng.uniform(-0.3, 0.3, (8, 3)))]
 
 
 def case_shapes(case: str, config):
     from drskel.template.shapes import dataset, load_shapes, posed, rotation_about
 
-    if case != "spot2":
+    if not case.startswith("spot"):
         return dataset(case)
-    mesh = MESH if MESH.exists() else Path("/work/shared/data/meshes/spot.obj")
-    (base,), _ = load_shapes([str(mesh)], extent=0.3, samples=config.samples, seed=config.seed)
+    (base,), _ = load_shapes([str(MESH)], extent=0.3, samples=config.samples, seed=config.seed)
+    poses = SPOT_POSES if case == "spot2" else spot8_poses()
     return [posed(base, rotation_about(axis, degrees), offset, f"spot@{k}")
-            for k, (axis, degrees, offset) in enumerate(SPOT_POSES)]
+            for k, (axis, degrees, offset) in enumerate(poses)]
 
 
-def rigid_relative_pose(result, shapes) -> dict:
-    """3D: the relative rotation of the two warps' rigid fits against the poses' (angle of R_rel R_trueᵀ) and
-    where the first pose's offset is carried."""
+def rigid_relative_pose(result, shapes) -> list[dict]:
+    """3D: for each pose k >= 1, the relative rotation of the warps' rigid fits (pose 0 -> pose k) against the
+    poses' (the error: the angle of R_rel R_trueᵀ) and where pose 0's offset is carried (against pose k's)."""
     from drskel.template import metrics
 
-    fits = [metrics.warp_rigidity(result, i, s, 24) for i, s in enumerate(shapes[:2])]
-    (_, R1, t1), (_, R2, t2) = (s.pose for s in shapes[:2])
-    R_rel = fits[1]["rotation"] @ fits[0]["rotation"].T
-    R_true = np.asarray(R2) @ np.asarray(R1).T
-    error = np.degrees(np.arccos(np.clip((np.trace(R_rel @ R_true.T) - 1) / 2, -1, 1)))
-    mapped = fits[1]["rotation"] @ (fits[0]["rotation"].T @ (np.asarray(t1) - fits[0]["translation"])) \
-        + fits[1]["translation"]
-    angle = np.degrees(np.arccos(np.clip((np.trace(R_rel) - 1) / 2, -1, 1)))
-    return {"rotation": float(angle), "expected_rotation": 30.0, "rotation_error": float(error),
-            "translation_error": float(np.linalg.norm(mapped - np.asarray(t2)))}
+    fits = [metrics.warp_rigidity(result, i, s, 24) for i, s in enumerate(shapes)]
+    _, R0, t0 = shapes[0].pose
+    relative = []
+    for k in range(1, len(shapes)):
+        _, Rk, tk = shapes[k].pose
+        R_rel = fits[k]["rotation"] @ fits[0]["rotation"].T
+        R_true = np.asarray(Rk) @ np.asarray(R0).T
+        error = np.degrees(np.arccos(np.clip((np.trace(R_rel @ R_true.T) - 1) / 2, -1, 1)))
+        mapped = fits[k]["rotation"] @ (fits[0]["rotation"].T @ (np.asarray(t0) - fits[0]["translation"])) \
+            + fits[k]["translation"]
+        relative.append({"rotation": float(np.degrees(np.arccos(np.clip((np.trace(R_rel) - 1) / 2, -1, 1)))),
+                         "expected_rotation": float(np.degrees(np.arccos(np.clip((np.trace(R_true) - 1) / 2, -1, 1)))),
+                         "rotation_error": float(error),
+                         "translation_error": float(np.linalg.norm(mapped - np.asarray(tk)))})
+    return relative
+
+
 #: The length the Kabsch residual is relative to: the square's side; the mesh's largest bounding-box side.
-SIDE = {"squares": 0.5, "squares8": 0.5, "spot2": 0.6}
+SIDE = {"squares": 0.5, "squares8": 0.5, "spot2": 0.6, "spot8": 0.6}
 
 
 def cpu_model() -> str:
@@ -93,6 +112,15 @@ def cpu_model() -> str:
     from bench_gemm import cpu_model as describe
 
     return describe()
+
+
+def fit_key(config, shapes) -> str:
+    """What identifies a fit: the settings that differ from TemplateConfig's defaults (so that a new option
+    with a default keeps the older fits' keys), the shapes and their poses."""
+    from drskel.template.config import TemplateConfig
+
+    changed = {k: v for k, v in dataclasses.asdict(config).items() if v != getattr(TemplateConfig, k)}
+    return json.dumps([changed, [(s.name, s.pose) for s in shapes]], default=float, sort_keys=True)
 
 
 def cached_fit(shapes, config, folder: Path):
@@ -105,8 +133,7 @@ def cached_fit(shapes, config, folder: Path):
     from drskel.template.fit import fit_template
     from drskel.template.result import load_template
 
-    key = json.dumps([dataclasses.asdict(config), [(s.name, s.pose) for s in shapes]], default=float)
-    path = folder / f"{hashlib.sha1(key.encode()).hexdigest()[:16]}.npz"
+    path = folder / f"{hashlib.sha1(fit_key(config, shapes).encode()).hexdigest()[:16]}.npz"
     if path.exists():
         print(f"cached fit {path}", flush=True)
         return load_template(path), json.loads(path.with_suffix(".json").read_text())["wall_seconds"]
@@ -116,7 +143,7 @@ def cached_fit(shapes, config, folder: Path):
     folder.mkdir(parents=True, exist_ok=True)
     result.save(path)
     path.with_suffix(".json").write_text(json.dumps({"wall_seconds": seconds, "load": os.getloadavg(),
-                                                     "key": json.loads(key)}, default=float))
+                                                     "key": json.loads(fit_key(config, shapes))}, default=float))
     return result, seconds
 
 
@@ -148,7 +175,7 @@ def run_case(case: str, overrides: dict, out: Path, threads: int, fit_only: str 
     config = TemplateConfig(**{**CASES[case], **overrides})
     shapes = case_shapes(case, config)
     held_out = None
-    if case == "squares8":
+    if case in HELD_OUT:
         shapes, held_out = shapes[:7], shapes[7]
     record = {"case": case, "config": dataclasses.asdict(config), "shapes": [s.name for s in shapes],
               "cpu": cpu_model(), "cores": os.cpu_count(), "threads": threads, "load_before": os.getloadavg(),
@@ -163,11 +190,11 @@ def run_case(case: str, overrides: dict, out: Path, threads: int, fit_only: str 
         summary = run_metrics(result, shapes)
         summary["wall_seconds"] = seconds
         if shapes[0].dim == 3:
-            summary["relative_pose"] = [rigid_relative_pose(result, shapes)]
+            summary["relative_pose"] = rigid_relative_pose(result, shapes)
         if held_out is not None:
             tic = time.perf_counter()
             code = result.encode(held_out)
-            summary["held_out_iou"] = metrics.reconstruction_iou(result, code, held_out)
+            summary["held_out_iou"] = metrics.reconstruction_iou(result, code, held_out, iou_resolution(held_out))
             summary["encode_seconds"] = time.perf_counter() - tic
         record["runs"][name] = summary
         runs[name] = result
@@ -178,21 +205,25 @@ def run_case(case: str, overrides: dict, out: Path, threads: int, fit_only: str 
     return record
 
 
+def iou_resolution(shape) -> int:
+    """The IoU grid of run_metrics: 256^2, 64^3."""
+    return 256 if shape.dim == 2 else 64
+
+
 def encode_again(case: str, out: Path, threads: int) -> None:
     """Encode the held-out pose again with the saved networks of each run (``--encode-only``: after a change
     of encode()), updating the case's JSON."""
     from drskel.template import metrics
     from drskel.template.result import load_template
-    from drskel.template.shapes import dataset
 
     backend.init("llvm", threads)
-    held_out = dataset(case)[7]
     record = json.loads((out / f"{case}.json").read_text())
     for name, summary in record["runs"].items():
         result = load_template(out / case / name / "template.npz")
+        held_out = case_shapes(case, result.config)[7]
         tic = time.perf_counter()
         code = result.encode(held_out)
-        summary["held_out_iou"] = metrics.reconstruction_iou(result, code, held_out)
+        summary["held_out_iou"] = metrics.reconstruction_iou(result, code, held_out, iou_resolution(held_out))
         summary["encode_seconds"] = time.perf_counter() - tic
         summary["encode"] = {k: v for k, v in dataclasses.asdict(result.config).items() if k.startswith("encode")}
         print(f"{case} {name}: held-out IoU {summary['held_out_iou']:.4f} ({summary['encode_seconds']:.0f} s)")
@@ -241,6 +272,11 @@ def report(out: Path) -> str:
                 f"{rotation_error:.2f}°"
             lines.append(check(f"killing: {what}", value, "30° ± 1°" if two else "<= 1°", rotation_error <= 1.0))
             lines.append(check("killing: max translation error", f"{translation:.4f}", "<= 0.01", translation <= 0.01))
+        if "rotation_errors" in reg:
+            errors = reg["rotation_errors"]
+            lines.append(f"| killing: each warp's rotation error (fitted template square + warp vs pose) | "
+                         f"{min(errors):+.2f}° .. {max(errors):+.2f}° (all pairs: max "
+                         f"{max(errors) - min(errors):.2f}°) | (diagnostic) | |")
         ratio = reg["killing_energy"] / max(base["killing_energy"], 1e-30)
         lines.append(check("Killing energy killing / no_killing", f"{reg['killing_energy']:.2e} / "
                            f"{base['killing_energy']:.2e} = {ratio:.3f}", "<= 0.05", ratio <= 0.05))
@@ -249,7 +285,7 @@ def report(out: Path) -> str:
                 lines.append(check(f"{name}: held-out pose encoded, IoU", f"{run['held_out_iou']:.4f}", ">= 0.97",
                                    run["held_out_iou"] >= 0.97))
         seconds = reg["wall_seconds"] + base["wall_seconds"]
-        if case in ("squares", "spot2"):
+        if case in ("squares", "spot2"):  # the issue's time target is the two squares'; spot2 is its 3D analogue
             lines.append(check("both fits, wall time", f"{seconds / 60:.1f} min", "<= 10 min", seconds <= 600))
         else:
             lines.append(f"| both fits, wall time | {seconds / 60:.1f} min | | |")
@@ -271,11 +307,13 @@ def main(argv=None) -> int:
                         help="only fit (and cache in OUT/fits) this run of the case, measuring nothing")
     parser.add_argument("--report", action="store_true", help="print the table of the JSONs in --out")
     parser.add_argument("--encode-only", action="store_true",
-                        help="squares8: encode the held-out pose again with the saved networks (no fit)")
+                        help="encode the held-out pose of the --case (default squares8) again with the saved networks "
+                        "(no fit)")
     args = parser.parse_args(argv)
     args.out.mkdir(parents=True, exist_ok=True)
     if args.encode_only:
-        encode_again("squares8", args.out, args.threads)
+        for case in args.case or ["squares8"]:
+            encode_again(case, args.out, args.threads)
         args.report = True
     overrides = {**({} if args.steps is None else {"steps": args.steps}), **parse_settings(args.set)}
     for case in [] if args.encode_only else (args.case or ([] if args.report else sorted(CASES))):

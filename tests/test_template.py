@@ -169,11 +169,13 @@ def test_each_loss_term_gradient_through_the_unrolled_rk4(term, buffer, sdf):
     check_parameter_gradient(loss_of, params[buffer], count=12, what=f"{term} wrt {buffer}")
 
 
-def test_the_scheduled_sharpness_reconstruction_gradient_matches_finite_differences():
-    model = small_model(ode_steps=2)
-    config = TemplateConfig(code_dim=CODE_DIM, sharpness=40.0, sharpness_initial=4.0, steps=11)
-    sharpness = losses.sharpness_at(config, 2)
-    assert 4.0 < sharpness < 40.0
+@pytest.mark.parametrize("sdf", [False, True])
+def test_the_coarse_to_fine_reconstruction_gradient_matches_finite_differences(sdf):
+    model = small_model(ode_steps=2, sdf=sdf)
+    config = TemplateConfig(code_dim=CODE_DIM, sharpness=40.0, sharpness_initial=4.0, dilation=0.2, steps=11,
+                            sdf=sdf, sdf_clamp=0.5)
+    sharpness, dilation = losses.sharpness_at(config, 2), losses.dilation_at(config, 2)
+    assert 4.0 < sharpness < 40.0 and 0.0 < dilation < 0.2
     params = {"template": random_params(model.template, 3), "velocity": random_params(model.velocity, 4),
               "codes": np.random.default_rng(5).normal(0, 0.5, 2 * CODE_DIM)}
     points, targets = batch(model)
@@ -182,22 +184,24 @@ def test_the_scheduled_sharpness_reconstruction_gradient_matches_finite_differen
         def loss_of(flat):
             buffers = {name: flat if name == buffer else flat64(values) for name, values in params.items()}
             return step_loss(model, config, buffers["template"], buffers["velocity"], buffers["codes"], points,
-                             targets, 2, weights, sharpness)[0]
+                             targets, 2, weights, sharpness, dilation)[0]
 
-        check_parameter_gradient(loss_of, params[buffer], count=12, what=f"recon at sharpness {sharpness:.1f} "
-                                 f"wrt {buffer}")
+        check_parameter_gradient(loss_of, params[buffer], count=12, what=f"recon at sharpness {sharpness:.1f}, "
+                                 f"dilation {dilation:.2f} wrt {buffer}")
 
 
 def test_schedules_of_the_killing_weight_and_the_sharpness():
     config = TemplateConfig(steps=101, w_killing=3.0, w_killing_final=1.0, sharpness=100.0, sharpness_initial=10.0,
-                            sharpness_ramp=0.5)
+                            dilation=0.2, coarse_ramp=0.5)
     assert losses.weights_of(config, 0)["killing"] == pytest.approx(3.0)
     assert losses.weights_of(config, 50)["killing"] == pytest.approx(2.0)
     assert losses.weights_of(config, 100)["killing"] == pytest.approx(1.0)
     assert losses.sharpness_at(config, 0) == pytest.approx(10.0)
     assert losses.sharpness_at(config, 25) == pytest.approx(10.0 ** 1.5)  # geometric
     assert losses.sharpness_at(config, 50) == losses.sharpness_at(config, 100) == pytest.approx(100.0)
+    assert [losses.dilation_at(config, k) for k in (0, 25, 50, 100)] == pytest.approx([0.2, 0.1, 0.0, 0.0])
     constant = TemplateConfig(steps=101)
+    assert {losses.dilation_at(constant, k) for k in (0, 50, 100)} == {0.0}
     assert {losses.weights_of(constant, k)["killing"] for k in (0, 50, 100)} == {constant.w_killing}
     assert {losses.sharpness_at(constant, k) for k in (0, 50, 100)} == {constant.sharpness}
     from drskel.template.config import baseline_of
@@ -205,8 +209,10 @@ def test_schedules_of_the_killing_weight_and_the_sharpness():
     assert baseline_of(config).w_killing == 0 and baseline_of(config).w_killing_final is None
     with pytest.raises(InputError, match="w_killing_final"):
         TemplateConfig(w_killing=0.0, w_killing_final=1.0)
-    with pytest.raises(InputError, match="sharpness_ramp"):
-        TemplateConfig(sharpness_ramp=0.0)
+    with pytest.raises(InputError, match="coarse_ramp"):
+        TemplateConfig(coarse_ramp=0.0)
+    with pytest.raises(InputError, match="dilation"):
+        TemplateConfig(dilation=-0.1)
 
 
 def test_square_sdf_and_boundary():

@@ -35,9 +35,14 @@ class TemplateConfig:
         100.0, "occupancy: the template's occupancy is sigmoid(-sharpness f) [DSB's sigmoid] with f an SDF-scaled "
         "network (a fixed factor: Adam's steps would take long to grow a steep logit)")
     sharpness_initial: float | None = option(
-        None, "occupancy: the sharpness at step 0, raised geometrically to sharpness over the first sharpness_ramp "
+        None, "occupancy: the sharpness at step 0, raised geometrically to sharpness over the first coarse_ramp "
         "of the steps (coarse to fine: a smooth occupancy pulls shapes far from the template; unset: constant)")
-    sharpness_ramp: float = option(0.5, "fraction of the steps over which the sharpness rises from sharpness_initial")
+    dilation: float = option(
+        0.0, "coarse to fine: the shapes are dilated by this (unit-box length: labels inside where the signed "
+        "distance < dilation) at step 0, shrinking linearly to 0 over the first coarse_ramp of the steps, so that "
+        "shapes far apart overlap at first (0: off)")
+    coarse_ramp: float = option(0.5, "fraction of the steps over which sharpness_initial and dilation reach their "
+                                "final values")
     code_init: float = option(1.0, "standard deviation of the initial codes (distinct codes give distinct flows)")
     ode_steps: int = option(8, "fixed RK4 steps from t = 0 (shape) to t = 1 (template) [NDF]")
     sdf: bool = option(False, "learn a signed distance template (clamped L1 [DeepSDF]) instead of occupancy (BCE [DSB])")
@@ -91,8 +96,10 @@ class TemplateConfig:
                              f"{self.w_killing!r}")
         if self.sharpness_initial is not None and not self.sharpness_initial > 0:
             raise InputError(f"sharpness_initial: expected a positive number, got {self.sharpness_initial!r}")
-        if not 0 < self.sharpness_ramp <= 1:
-            raise InputError(f"sharpness_ramp: expected a fraction in (0, 1], got {self.sharpness_ramp!r}")
+        if not 0 < self.coarse_ramp <= 1:
+            raise InputError(f"coarse_ramp: expected a fraction in (0, 1], got {self.coarse_ramp!r}")
+        if not 0 <= self.dilation < 1:
+            raise InputError(f"dilation: expected a length in [0, 1), got {self.dilation!r}")
         if not 0 <= self.near_fraction <= 1:
             raise InputError(f"near_fraction: expected a fraction in [0, 1], got {self.near_fraction!r}")
         if not 0 < self.extent < 1:

@@ -48,7 +48,8 @@ def fit_template(shapes: Sequence[Shape], config: TemplateConfig = TemplateConfi
     def step_of(step, params, rng):
         points, targets = pools.batch(rng)
         return step_loss(model, config, params["template"], params["velocity"], params["codes"], points, targets,
-                         count, losses.weights_of(config, step), losses.sharpness_at(config, step))
+                         count, losses.weights_of(config, step), losses.sharpness_at(config, step),
+                         losses.dilation_at(config, step))
 
     initial = initial_buffers(model, config, count)
     result = run_adam(initial, step_of, config.steps, lr_of(config, config.steps), losses.TERMS,

@@ -38,13 +38,23 @@ def code_prior(rows: list):
     return sum(dr.sum(row * row) for row in rows) / len(rows)
 
 
+def coarse_progress(config: TemplateConfig, step: int) -> float:
+    """0 at step 0 -> 1 at the end of the first ``coarse_ramp`` of the steps, 1 after."""
+    return min(step / max(config.coarse_ramp * (config.steps - 1), 1.0), 1.0)
+
+
 def sharpness_at(config: TemplateConfig, step: int) -> float:
     """The occupancy's sharpness at ``step``: from ``sharpness_initial`` geometrically to ``sharpness`` over the
-    first ``sharpness_ramp`` of the steps, then constant (constant without ``sharpness_initial``)."""
+    first ``coarse_ramp`` of the steps, then constant (constant without ``sharpness_initial``)."""
     if config.sharpness_initial is None:
         return config.sharpness
-    progress = min(step / max(config.sharpness_ramp * (config.steps - 1), 1.0), 1.0)
-    return config.sharpness_initial * (config.sharpness / config.sharpness_initial) ** progress
+    return config.sharpness_initial * (config.sharpness / config.sharpness_initial) ** coarse_progress(config, step)
+
+
+def dilation_at(config: TemplateConfig, step: int) -> float:
+    """How far the shapes are dilated at ``step``: ``dilation`` shrinking linearly to 0 over the first
+    ``coarse_ramp`` of the steps."""
+    return config.dilation * (1.0 - coarse_progress(config, step))
 
 
 def weights_of(config: TemplateConfig, step: int = 0) -> dict[str, float]:

@@ -55,23 +55,29 @@ def tensor_for(flat, values: np.ndarray):
     return backend.current().tensor_type(double)(backend.aligned_copy(values, dtype))
 
 
-def reconstruction(model: TemplateModel, values, targets, config: TemplateConfig, sharpness: float | None = None):
-    """The reconstruction term: BCE of the occupancy sigmoid(-sharpness f) on labels (target SDF < 0), or the
-    clamped L1 SDF loss (``sharpness``: this step's, default the config's)."""
+def reconstruction(model: TemplateModel, values, targets, config: TemplateConfig, sharpness: float | None = None,
+                   dilation: float = 0.0):
+    """The reconstruction term: BCE of the occupancy sigmoid(-sharpness f) on labels (target SDF < dilation), or
+    the clamped L1 SDF loss against the target SDF - dilation (``sharpness``, ``dilation``: this step's; default
+    the config's sharpness and none)."""
+    T = type(values)
+    if dilation:
+        # Opaque: a scheduled value changes every step without compiling new kernels.
+        targets = targets - dr.opaque(T, dilation)
     if model.sdf:
         return losses.clamped_l1(values, targets, config.sdf_clamp)
-    # Opaque: a scheduled sharpness changes every step without compiling new kernels.
-    k = dr.opaque(type(values), -(config.sharpness if sharpness is None else sharpness))
+    k = dr.opaque(T, -(config.sharpness if sharpness is None else sharpness))
     return losses.occupancy_bce(k * values, dr.select(targets < 0, 1.0, 0.0))
 
 
 def step_loss(model: TemplateModel, config: TemplateConfig, template, velocity, codes, points: np.ndarray,
-              targets: np.ndarray, shape_count: int, weights: dict[str, float], sharpness: float | None = None):
+              targets: np.ndarray, shape_count: int, weights: dict[str, float], sharpness: float | None = None,
+              dilation: float = 0.0):
     """The weighted loss of one step and its unweighted terms.
 
     ``template``, ``velocity``, ``codes`` are the flat Dr.Jit buffers; ``points`` (shape_count * M, d) the
-    batch, shape-major, with the targets' signed distances (N,). Terms of weight 0 are skipped. ``sharpness``:
-    the occupancy's at this step (default the config's).
+    batch, shape-major, with the targets' signed distances (N,). Terms of weight 0 are skipped. ``sharpness``,
+    ``dilation``: this step's (:func:`drskel.template.losses.sharpness_at`, :func:`~drskel.template.losses.dilation_at`).
     """
     layers = unflatten(model, template, velocity, codes, shape_count)
     per_shape = len(points) // shape_count
@@ -79,7 +85,7 @@ def step_loss(model: TemplateModel, config: TemplateConfig, template, velocity, 
     z = broadcast_codes(layers.codes, [per_shape] * shape_count)
     trajectory = integrate(model, layers.velocity, x, z, killing=weights["killing"] > 0)
     values = template_values(model, layers.template, trajectory.end)
-    terms = {"recon": reconstruction(model, values, tensor_for(template, targets), config, sharpness)}
+    terms = {"recon": reconstruction(model, values, tensor_for(template, targets), config, sharpness, dilation)}
     if weights["killing"] > 0:
         terms["killing"] = losses.killing(trajectory.killing)
     if weights["code"] > 0:

@@ -192,6 +192,11 @@ def run_metrics(result: TemplateResult, shapes: Sequence[Shape], resolution: int
                 relative.append({"rotation": angle, "expected_rotation": expected - angle0,
                                  "translation_error": float(np.linalg.norm(mapped - center))})
             summary["relative_pose"] = relative
+            # Each warp's own rotation error (template square's angle + the warp's, against the pose; modulo the
+            # square's 90°): an error of the relative rotation k vs 0 is the difference of two of these.
+            summary["rotation_errors"] = [
+                float((fitted[2] + metrics.angle_of(r["rotation"]) - metrics.pose_of(s)[1] + 45.0) % 90.0 - 45.0)
+                for r, s in zip(rigidity, shapes)]
         summary["side"] = fitted[3]
     return summary
 
