@@ -9,8 +9,10 @@ Cases (the test case of Dummer, Strisciuglio & Brune, GeoMedIA 2022):
 
 Settings: TemplateConfig's defaults (800 Adam steps, 1024 points per shape and step, lr 3e-3 -> 1e-4) with 4 RK4
 steps (a rigid flow of these sizes is integrated to ~1e-6 by 4 steps); ``squares8`` 512 points per shape and 1600
-steps (800 left its IoUs at 0.963-0.973, still improving). Each case is fitted twice, with the configured
-Killing weight and with ``w_killing = 0``, and measured by
+steps (800 left its IoUs at 0.963-0.973, still improving) and the Killing weight from 1 to 3 by a cosine
+(``w_killing_final``; constant 1 missed the energy ratio, constant 3 and 3 -> 1 the rotation or the ratio:
+docs/template.md). Each case is fitted twice, with the configured Killing weight and with ``w_killing = 0``
+(fits are cached in ``OUT/fits`` or ``--cache`` by their settings and shapes), and measured by
 :func:`drskel.template.outputs.run_metrics` (IoUs on the cell centres of a 256^2 grid of the box). Targets:
 
 * reconstruction IoU of every training shape >= 0.98 (both runs);
@@ -23,7 +25,13 @@ Killing weight and with ``w_killing = 0``, and measured by
 * both two-square fits in <= 10 min on the 2 cores;
 * ``spot2`` (3D): the shipped ``spot.obj`` (half-extent 0.3, 20 000 samples: signed distance to the nearest
   sample, signed by its normal) under two rigid poses like the squares', the same metrics but the squareness
-  (IoUs on a 64^3 grid), the relative rotation as the angle of R_rel R_trueᵀ.
+  (IoUs on a 64^3 grid), the relative rotation error as the angle of R_rel R_trueᵀ; 1600 steps, coarse to fine
+  (labels dilated by 0.15 and the sharpness from 10 to 100 over the first 40 % of the steps: without, the two
+  disjoint poses were fitted by a template holding both, IoU 0.46; with a dilation of 0.25 over 800 steps the
+  translation was found, 0.06 off, but not the rotation, 5° of 30°) and the Killing weight from 0.1 to 3 (a
+  constant 1 held the flows back: 14° of 30°, IoU 0.78, where the unregularised flows found 29.9°);
+* ``spot8`` (3D): the mesh under 8 random rigid poses (offsets in [-0.3, 0.3]^3, ±30° about random axes), 7
+  learned and 1 held out, with spot2's coarse-to-fine settings (not run: about 3.5 times spot2's cost).
 
 Run each case in its own process (``--case squares``, ``--case squares8``; JSON in ``--out``), then
 ``--report`` prints the table of every JSON found there against its target.
@@ -49,9 +57,11 @@ from drskel.runtime import backend  # noqa: E402
 #: The settings of each case on top of TemplateConfig's defaults.
 CASES = {
     "squares": dict(ode_steps=4),
-    "squares8": dict(points=512, ode_steps=4, steps=1600, w_killing=3.0),
-    "spot2": dict(ode_steps=4),
-    "spot8": dict(points=512, ode_steps=4, steps=1600),
+    "squares8": dict(points=512, ode_steps=4, steps=1600, w_killing=1.0, w_killing_final=3.0),
+    "spot2": dict(ode_steps=4, steps=1600, sharpness_initial=10.0, dilation=0.15, coarse_ramp=0.4, w_killing=0.1,
+                  w_killing_final=3.0),
+    "spot8": dict(points=512, ode_steps=4, steps=1600, sharpness_initial=10.0, dilation=0.15, coarse_ramp=0.4,
+                  w_killing=0.1, w_killing_final=3.0),
 }
 #: The 3D case: the shipped mesh (normalised to a half-extent of 0.3) under two rigid poses, the second turned by
 #: 30° about (1, 1, 1), as the two squares.
@@ -210,16 +220,19 @@ def iou_resolution(shape) -> int:
     return 256 if shape.dim == 2 else 64
 
 
-def encode_again(case: str, out: Path, threads: int) -> None:
+def encode_again(case: str, out: Path, threads: int, settings: dict | None = None, only: str | None = None) -> None:
     """Encode the held-out pose again with the saved networks of each run (``--encode-only``: after a change
-    of encode()), updating the case's JSON."""
+    of encode(), or with other ``encode_*`` settings), updating the case's JSON."""
     from drskel.template import metrics
     from drskel.template.result import load_template
 
     backend.init("llvm", threads)
     record = json.loads((out / f"{case}.json").read_text())
     for name, summary in record["runs"].items():
+        if only not in (None, name):
+            continue
         result = load_template(out / case / name / "template.npz")
+        result = dataclasses.replace(result, config=dataclasses.replace(result.config, **(settings or {})))
         held_out = case_shapes(case, result.config)[7]
         tic = time.perf_counter()
         code = result.encode(held_out)
@@ -304,21 +317,23 @@ def main(argv=None) -> int:
     parser.add_argument("--cache", type=Path, default=None,
                         help="folder of the cached fits (default: OUT/fits); attempts in other --out folders can share it")
     parser.add_argument("--fit-only", choices=("killing", "no_killing"), default=None,
-                        help="only fit (and cache in OUT/fits) this run of the case, measuring nothing")
+                        help="only fit (and cache in OUT/fits) this run of the case, measuring nothing; with "
+                        "--encode-only, encode with this run's networks only")
     parser.add_argument("--report", action="store_true", help="print the table of the JSONs in --out")
     parser.add_argument("--encode-only", action="store_true",
                         help="encode the held-out pose of the --case (default squares8) again with the saved networks "
                         "(no fit)")
     args = parser.parse_args(argv)
     args.out.mkdir(parents=True, exist_ok=True)
+    overrides = {**({} if args.steps is None else {"steps": args.steps}), **parse_settings(args.set)}
     if args.encode_only:
         for case in args.case or ["squares8"]:
-            encode_again(case, args.out, args.threads)
+            encode_again(case, args.out, args.threads, {k: v for k, v in overrides.items() if k.startswith("encode")},
+                         args.fit_only)
         args.report = True
-    overrides = {**({} if args.steps is None else {"steps": args.steps}), **parse_settings(args.set)}
     for case in [] if args.encode_only else (args.case or ([] if args.report else sorted(CASES))):
         run_case(case, overrides, args.out, args.threads, args.fit_only, args.cache)
-    if args.fit_only:
+    if args.fit_only and not args.encode_only:
         return 0
     text = report(args.out)
     (args.out / "report.md").write_text(text + "\n")
