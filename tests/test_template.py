@@ -2,7 +2,6 @@
 every loss term through the unrolled RK4 (networks and codes), exact flows of affine and rigid velocity
 fields, a short run of the squares demo through the command line, and bad inputs."""
 
-import dataclasses
 import json
 
 import numpy as np
@@ -214,8 +213,6 @@ def test_schedules_of_the_killing_weight_and_the_sharpness():
         TemplateConfig(coarse_ramp=0.0)
     with pytest.raises(InputError, match="dilation"):
         TemplateConfig(dilation=-0.1)
-    with pytest.raises(InputError, match="encode_sharpness_initial"):
-        TemplateConfig(encode_sharpness_initial=0.0)
 
 
 def test_square_sdf_and_boundary():
@@ -291,13 +288,6 @@ def test_fit_is_seeded_and_encode_optimises_a_code_alone():
         assert np.array_equal(first.params[name], second.params[name])
     code = first.encode(square(0.1, 0.0, 10.0))
     assert code.shape == (2,) and np.all(np.isfinite(code))
-    from drskel.template.objective import encode_code
-
-    # the coarse-to-fine encoding runs the same optimisation from a smoother occupancy
-    smooth, _ = encode_code(first.model, dataclasses.replace(config, encode_sharpness_initial=5.0), first.params,
-                            square(0.1, 0.0, 10.0), start=first.codes[0])
-    sharp, _ = encode_code(first.model, config, first.params, square(0.1, 0.0, 10.0), start=first.codes[0])
-    assert np.all(np.isfinite(smooth)) and not np.array_equal(smooth, sharp)
     # the networks were not touched
     assert np.array_equal(first.params["velocity"], second.params["velocity"])
 

@@ -66,9 +66,6 @@ class TemplateConfig:
     # --- encoding an unseen shape (code only, networks frozen)
     encode_steps: int = option(600, "Adam steps of each start of the code-only optimisation of encode()")
     encode_lr: float = option(5e-2, "learning rate of encode() (cosine decay to a twentieth of it)")
-    encode_sharpness_initial: float | None = option(
-        None, "occupancy: the sharpness at the first step of each start of encode(), raised to sharpness over the "
-        "first coarse_ramp of its steps, as sharpness_initial does for the fit (unset: constant)")
     encode_starts: int = option(
         8, "starts of encode(): the training codes' mean and the training codes of lowest loss on the shape; the "
         "code of lowest loss wins (on the 8 poses' held-out square the starts ended at IoU 0.72 to 0.97)")
@@ -97,9 +94,8 @@ class TemplateConfig:
             raise InputError(f"w_killing_final: expected a number > 0 with w_killing > 0 (a weight reaching 0 "
                              f"would change the step's kernels), got {self.w_killing_final!r} with w_killing "
                              f"{self.w_killing!r}")
-        for name in ("sharpness_initial", "encode_sharpness_initial"):
-            if getattr(self, name) is not None and not getattr(self, name) > 0:
-                raise InputError(f"{name}: expected a positive number, got {getattr(self, name)!r}")
+        if self.sharpness_initial is not None and not self.sharpness_initial > 0:
+            raise InputError(f"sharpness_initial: expected a positive number, got {self.sharpness_initial!r}")
         if not 0 < self.coarse_ramp <= 1:
             raise InputError(f"coarse_ramp: expected a fraction in (0, 1], got {self.coarse_ramp!r}")
         if not 0 <= self.dilation < 1:

@@ -4,7 +4,6 @@ optimisation that encodes an unseen shape with both networks frozen."""
 
 from __future__ import annotations
 
-import dataclasses
 import logging
 from typing import Sequence
 
@@ -145,12 +144,11 @@ def encode_code(model: TemplateModel, config: TemplateConfig, params: dict[str, 
     frozen = {name: F(backend.aligned_copy(params[name], np.float32)) for name in ("template", "velocity")}
     pools = Pools([shape], config)
     weights = {**losses.weights_of(config), "killing": 0.0}
-    schedule = dataclasses.replace(config, steps=steps, sharpness_initial=config.encode_sharpness_initial)
 
     def step_of(step, buffers, rng):
         points, targets = pools.batch(rng)
         return step_loss(model, config, frozen["template"], frozen["velocity"], buffers["codes"], points, targets, 1,
-                         weights, losses.sharpness_at(schedule, step))
+                         weights)
 
     def optimise(code):
         result = run_adam({"codes": code}, step_of, steps,
