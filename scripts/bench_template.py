@@ -9,8 +9,10 @@ Cases (the test case of Dummer, Strisciuglio & Brune, GeoMedIA 2022):
 
 Settings: TemplateConfig's defaults (800 Adam steps, 1024 points per shape and step, lr 3e-3 -> 1e-4) with 4 RK4
 steps (a rigid flow of these sizes is integrated to ~1e-6 by 4 steps); ``squares8`` 512 points per shape and 1600
-steps (800 left its IoUs at 0.963-0.973, still improving). Each case is fitted twice, with the configured
-Killing weight and with ``w_killing = 0``, and measured by
+steps (800 left its IoUs at 0.963-0.973, still improving) and the Killing weight from 1 to 3 by a cosine
+(``w_killing_final``; constant 1 missed the energy ratio, constant 3 and 3 -> 1 the rotation or the ratio:
+docs/template.md). Each case is fitted twice, with the configured Killing weight and with ``w_killing = 0``
+(fits are cached in ``OUT/fits`` or ``--cache`` by their settings and shapes), and measured by
 :func:`drskel.template.outputs.run_metrics` (IoUs on the cell centres of a 256^2 grid of the box). Targets:
 
 * reconstruction IoU of every training shape >= 0.98 (both runs);
@@ -23,7 +25,13 @@ Killing weight and with ``w_killing = 0``, and measured by
 * both two-square fits in <= 10 min on the 2 cores;
 * ``spot2`` (3D): the shipped ``spot.obj`` (half-extent 0.3, 20 000 samples: signed distance to the nearest
   sample, signed by its normal) under two rigid poses like the squares', the same metrics but the squareness
-  (IoUs on a 64^3 grid), the relative rotation as the angle of R_rel R_trueᵀ.
+  (IoUs on a 64^3 grid), the relative rotation error as the angle of R_rel R_trueᵀ; 1600 steps, coarse to fine
+  (labels dilated by 0.15 and the sharpness from 10 to 100 over the first 40 % of the steps: without, the two
+  disjoint poses were fitted by a template holding both, IoU 0.46; with a dilation of 0.25 over 800 steps the
+  translation was found, 0.06 off, but not the rotation, 5° of 30°) and the Killing weight from 0.1 to 3 (a
+  constant 1 held the flows back: 14° of 30°, IoU 0.78, where the unregularised flows found 29.9°);
+* ``spot8`` (3D): the mesh under 8 random rigid poses (offsets in [-0.3, 0.3]^3, ±30° about random axes), 7
+  learned and 1 held out, with spot2's coarse-to-fine settings (not run: about 3.5 times spot2's cost).
 
 Run each case in its own process (``--case squares``, ``--case squares8``; JSON in ``--out``), then
 ``--report`` prints the table of every JSON found there against its target.
@@ -49,43 +57,64 @@ from drskel.runtime import backend  # noqa: E402
 #: The settings of each case on top of TemplateConfig's defaults.
 CASES = {
     "squares": dict(ode_steps=4),
-    "squares8": dict(points=512, ode_steps=4, steps=1600, w_killing=3.0),
-    "spot2": dict(ode_steps=4),
+    "squares8": dict(points=512, ode_steps=4, steps=1600, w_killing=1.0, w_killing_final=3.0),
+    "spot2": dict(ode_steps=4, steps=1600, sharpness_initial=10.0, dilation=0.15, coarse_ramp=0.4, w_killing=0.1,
+                  w_killing_final=3.0),
+    "spot8": dict(points=512, ode_steps=4, steps=1600, sharpness_initial=10.0, dilation=0.15, coarse_ramp=0.4,
+                  w_killing=0.1, w_killing_final=3.0),
 }
 #: The 3D case: the shipped mesh (normalised to a half-extent of 0.3) under two rigid poses, the second turned by
 #: 30° about (1, 1, 1), as the two squares.
 MESH = ROOT.parent / "shared" / "data" / "meshes" / "spot.obj"
 SPOT_POSES = (((1.0, 0.0, 0.0), 0.0, (-0.3, -0.2, 0.0)), ((1.0, 1.0, 1.0), 30.0, (0.3, 0.25, 0.1)))
+#: Cases with a held-out last shape, encoded by a code-only optimisation.
+HELD_OUT = ("squares8", "spot8")
+
+
+def spot8_poses(seed: int = 8) -> list[tuple]:
+    """8 random rigid poses like the squares': offsets uniform in [-0.3, 0.3]^3, rotations by an angle uniform in
+    [-30°, 30°] about a uniformly random axis."""
+    rng = np.random.default_rng(seed)
+    axes = rng.normal(size=(8, 3))
+    return [(tuple(axis), float(angle), tuple(offset))
+            for axis, angle, offset in zip(axes, rng.uniform(-30.0, 30.0, 8), rng.uniform(-0.3, 0.3, (8, 3)))]
 
 
 def case_shapes(case: str, config):
     from drskel.template.shapes import dataset, load_shapes, posed, rotation_about
 
-    if case != "spot2":
+    if not case.startswith("spot"):
         return dataset(case)
-    mesh = MESH if MESH.exists() else Path("/work/shared/data/meshes/spot.obj")
-    (base,), _ = load_shapes([str(mesh)], extent=0.3, samples=config.samples, seed=config.seed)
+    (base,), _ = load_shapes([str(MESH)], extent=0.3, samples=config.samples, seed=config.seed)
+    poses = SPOT_POSES if case == "spot2" else spot8_poses()
     return [posed(base, rotation_about(axis, degrees), offset, f"spot@{k}")
-            for k, (axis, degrees, offset) in enumerate(SPOT_POSES)]
+            for k, (axis, degrees, offset) in enumerate(poses)]
 
 
-def rigid_relative_pose(result, shapes) -> dict:
-    """3D: the relative rotation of the two warps' rigid fits against the poses' (angle of R_rel R_trueᵀ) and
-    where the first pose's offset is carried."""
+def rigid_relative_pose(result, shapes) -> list[dict]:
+    """3D: for each pose k >= 1, the relative rotation of the warps' rigid fits (pose 0 -> pose k) against the
+    poses' (the error: the angle of R_rel R_trueᵀ) and where pose 0's offset is carried (against pose k's)."""
     from drskel.template import metrics
 
-    fits = [metrics.warp_rigidity(result, i, s, 24) for i, s in enumerate(shapes[:2])]
-    (_, R1, t1), (_, R2, t2) = (s.pose for s in shapes[:2])
-    R_rel = fits[1]["rotation"] @ fits[0]["rotation"].T
-    R_true = np.asarray(R2) @ np.asarray(R1).T
-    error = np.degrees(np.arccos(np.clip((np.trace(R_rel @ R_true.T) - 1) / 2, -1, 1)))
-    mapped = fits[1]["rotation"] @ (fits[0]["rotation"].T @ (np.asarray(t1) - fits[0]["translation"])) \
-        + fits[1]["translation"]
-    angle = np.degrees(np.arccos(np.clip((np.trace(R_rel) - 1) / 2, -1, 1)))
-    return {"rotation": float(angle), "expected_rotation": 30.0, "rotation_error": float(error),
-            "translation_error": float(np.linalg.norm(mapped - np.asarray(t2)))}
+    fits = [metrics.warp_rigidity(result, i, s, 24) for i, s in enumerate(shapes)]
+    _, R0, t0 = shapes[0].pose
+    relative = []
+    for k in range(1, len(shapes)):
+        _, Rk, tk = shapes[k].pose
+        R_rel = fits[k]["rotation"] @ fits[0]["rotation"].T
+        R_true = np.asarray(Rk) @ np.asarray(R0).T
+        error = np.degrees(np.arccos(np.clip((np.trace(R_rel @ R_true.T) - 1) / 2, -1, 1)))
+        mapped = fits[k]["rotation"] @ (fits[0]["rotation"].T @ (np.asarray(t0) - fits[0]["translation"])) \
+            + fits[k]["translation"]
+        relative.append({"rotation": float(np.degrees(np.arccos(np.clip((np.trace(R_rel) - 1) / 2, -1, 1)))),
+                         "expected_rotation": float(np.degrees(np.arccos(np.clip((np.trace(R_true) - 1) / 2, -1, 1)))),
+                         "rotation_error": float(error),
+                         "translation_error": float(np.linalg.norm(mapped - np.asarray(tk)))})
+    return relative
+
+
 #: The length the Kabsch residual is relative to: the square's side; the mesh's largest bounding-box side.
-SIDE = {"squares": 0.5, "squares8": 0.5, "spot2": 0.6}
+SIDE = {"squares": 0.5, "squares8": 0.5, "spot2": 0.6, "spot8": 0.6}
 
 
 def cpu_model() -> str:
@@ -95,35 +124,87 @@ def cpu_model() -> str:
     return describe()
 
 
-def run_case(case: str, overrides: dict, out: Path, threads: int) -> dict:
-    from drskel.nn.loop import Progress
-    from drskel.template import metrics
+def fit_key(config, shapes) -> str:
+    """What identifies a fit: the settings that differ from TemplateConfig's defaults (so that a new option
+    with a default keeps the older fits' keys), the shapes and their poses."""
     from drskel.template.config import TemplateConfig
+
+    changed = {k: v for k, v in dataclasses.asdict(config).items() if v != getattr(TemplateConfig, k)}
+    return json.dumps([changed, [(s.name, s.pose) for s in shapes]], default=float, sort_keys=True)
+
+
+def cached_fit(shapes, config, folder: Path):
+    """A fit of ``shapes`` with ``config``, from ``folder`` when the same fit (config, shapes and their poses)
+    was made before, else fitted and stored there: the baseline of every attempt at a Killing setting is the
+    same fit. Returns the result and the wall time of the fit that made it."""
+    import hashlib
+
+    from drskel.nn.loop import Progress
     from drskel.template.fit import fit_template
+    from drskel.template.result import load_template
+
+    path = folder / f"{hashlib.sha1(fit_key(config, shapes).encode()).hexdigest()[:16]}.npz"
+    if path.exists():
+        print(f"cached fit {path}", flush=True)
+        return load_template(path), json.loads(path.with_suffix(".json").read_text())["wall_seconds"]
+    tic = time.perf_counter()
+    result = fit_template(shapes, config, callback=Progress(config.steps))
+    seconds = time.perf_counter() - tic
+    folder.mkdir(parents=True, exist_ok=True)
+    result.save(path)
+    path.with_suffix(".json").write_text(json.dumps({"wall_seconds": seconds, "load": os.getloadavg(),
+                                                     "key": json.loads(fit_key(config, shapes))}, default=float))
+    return result, seconds
+
+
+def parse_settings(items) -> dict:
+    """``--set NAME=VALUE`` options -> TemplateConfig overrides (typed by the field's annotation)."""
+    import typing
+
+    from drskel.template.config import TemplateConfig
+
+    hints = typing.get_type_hints(TemplateConfig)
+    settings = {}
+    for item in items or []:
+        name, _, text = item.partition("=")
+        if name not in hints:
+            raise SystemExit(f"--set {item}: no TemplateConfig field {name!r}")
+        kind = hints[name]
+        kind = next((a for a in typing.get_args(kind) if a is not type(None)), kind)
+        settings[name] = text.lower() in ("1", "true", "yes") if kind is bool else kind(text)
+    return settings
+
+
+def run_case(case: str, overrides: dict, out: Path, threads: int, fit_only: str | None = None,
+             cache: Path | None = None) -> dict | None:
+    from drskel.template import metrics
+    from drskel.template.config import TemplateConfig, baseline_of
     from drskel.template.outputs import run_metrics, write_outputs
 
     backend.init("llvm", threads)
     config = TemplateConfig(**{**CASES[case], **overrides})
     shapes = case_shapes(case, config)
     held_out = None
-    if case == "squares8":
+    if case in HELD_OUT:
         shapes, held_out = shapes[:7], shapes[7]
     record = {"case": case, "config": dataclasses.asdict(config), "shapes": [s.name for s in shapes],
               "cpu": cpu_model(), "cores": os.cpu_count(), "threads": threads, "load_before": os.getloadavg(),
               "runs": {}}
     runs = {}
-    for name, w in (("killing", config.w_killing), ("no_killing", 0.0)):
-        tic = time.perf_counter()
-        result = fit_template(shapes, dataclasses.replace(config, w_killing=w), callback=Progress(config.steps))
-        seconds = time.perf_counter() - tic
+    for name, run_config in (("killing", config), ("no_killing", baseline_of(config))):
+        if fit_only not in (None, name):
+            continue
+        result, seconds = cached_fit(shapes, run_config, cache or out / "fits")
+        if fit_only is not None:
+            return None
         summary = run_metrics(result, shapes)
         summary["wall_seconds"] = seconds
         if shapes[0].dim == 3:
-            summary["relative_pose"] = [rigid_relative_pose(result, shapes)]
+            summary["relative_pose"] = rigid_relative_pose(result, shapes)
         if held_out is not None:
             tic = time.perf_counter()
             code = result.encode(held_out)
-            summary["held_out_iou"] = metrics.reconstruction_iou(result, code, held_out)
+            summary["held_out_iou"] = metrics.reconstruction_iou(result, code, held_out, iou_resolution(held_out))
             summary["encode_seconds"] = time.perf_counter() - tic
         record["runs"][name] = summary
         runs[name] = result
@@ -134,21 +215,28 @@ def run_case(case: str, overrides: dict, out: Path, threads: int) -> dict:
     return record
 
 
-def encode_again(case: str, out: Path, threads: int) -> None:
+def iou_resolution(shape) -> int:
+    """The IoU grid of run_metrics: 256^2, 64^3."""
+    return 256 if shape.dim == 2 else 64
+
+
+def encode_again(case: str, out: Path, threads: int, settings: dict | None = None, only: str | None = None) -> None:
     """Encode the held-out pose again with the saved networks of each run (``--encode-only``: after a change
-    of encode()), updating the case's JSON."""
+    of encode(), or with other ``encode_*`` settings), updating the case's JSON."""
     from drskel.template import metrics
     from drskel.template.result import load_template
-    from drskel.template.shapes import dataset
 
     backend.init("llvm", threads)
-    held_out = dataset(case)[7]
     record = json.loads((out / f"{case}.json").read_text())
     for name, summary in record["runs"].items():
+        if only not in (None, name):
+            continue
         result = load_template(out / case / name / "template.npz")
+        result = dataclasses.replace(result, config=dataclasses.replace(result.config, **(settings or {})))
+        held_out = case_shapes(case, result.config)[7]
         tic = time.perf_counter()
         code = result.encode(held_out)
-        summary["held_out_iou"] = metrics.reconstruction_iou(result, code, held_out)
+        summary["held_out_iou"] = metrics.reconstruction_iou(result, code, held_out, iou_resolution(held_out))
         summary["encode_seconds"] = time.perf_counter() - tic
         summary["encode"] = {k: v for k, v in dataclasses.asdict(result.config).items() if k.startswith("encode")}
         print(f"{case} {name}: held-out IoU {summary['held_out_iou']:.4f} ({summary['encode_seconds']:.0f} s)")
@@ -197,6 +285,11 @@ def report(out: Path) -> str:
                 f"{rotation_error:.2f}°"
             lines.append(check(f"killing: {what}", value, "30° ± 1°" if two else "<= 1°", rotation_error <= 1.0))
             lines.append(check("killing: max translation error", f"{translation:.4f}", "<= 0.01", translation <= 0.01))
+        if "rotation_errors" in reg:
+            errors = reg["rotation_errors"]
+            lines.append(f"| killing: each warp's rotation error (fitted template square + warp vs pose) | "
+                         f"{min(errors):+.2f}° .. {max(errors):+.2f}° (all pairs: max "
+                         f"{max(errors) - min(errors):.2f}°) | (diagnostic) | |")
         ratio = reg["killing_energy"] / max(base["killing_energy"], 1e-30)
         lines.append(check("Killing energy killing / no_killing", f"{reg['killing_energy']:.2e} / "
                            f"{base['killing_energy']:.2e} = {ratio:.3f}", "<= 0.05", ratio <= 0.05))
@@ -205,7 +298,7 @@ def report(out: Path) -> str:
                 lines.append(check(f"{name}: held-out pose encoded, IoU", f"{run['held_out_iou']:.4f}", ">= 0.97",
                                    run["held_out_iou"] >= 0.97))
         seconds = reg["wall_seconds"] + base["wall_seconds"]
-        if case in ("squares", "spot2"):
+        if case in ("squares", "spot2"):  # the issue's time target is the two squares'; spot2 is its 3D analogue
             lines.append(check("both fits, wall time", f"{seconds / 60:.1f} min", "<= 10 min", seconds <= 600))
         else:
             lines.append(f"| both fits, wall time | {seconds / 60:.1f} min | | |")
@@ -219,17 +312,29 @@ def main(argv=None) -> int:
     parser.add_argument("--out", type=Path, default=ROOT / "out" / "bench_template")
     parser.add_argument("--threads", type=int, default=1)
     parser.add_argument("--steps", type=int, default=None, help="override the cases' step count")
+    parser.add_argument("--set", action="append", metavar="NAME=VALUE",
+                        help="a TemplateConfig setting on top of the case's (repeatable)")
+    parser.add_argument("--cache", type=Path, default=None,
+                        help="folder of the cached fits (default: OUT/fits); attempts in other --out folders can share it")
+    parser.add_argument("--fit-only", choices=("killing", "no_killing"), default=None,
+                        help="only fit (and cache in OUT/fits) this run of the case, measuring nothing; with "
+                        "--encode-only, encode with this run's networks only")
     parser.add_argument("--report", action="store_true", help="print the table of the JSONs in --out")
     parser.add_argument("--encode-only", action="store_true",
-                        help="squares8: encode the held-out pose again with the saved networks (no fit)")
+                        help="encode the held-out pose of the --case (default squares8) again with the saved networks "
+                        "(no fit)")
     args = parser.parse_args(argv)
     args.out.mkdir(parents=True, exist_ok=True)
+    overrides = {**({} if args.steps is None else {"steps": args.steps}), **parse_settings(args.set)}
     if args.encode_only:
-        encode_again("squares8", args.out, args.threads)
+        for case in args.case or ["squares8"]:
+            encode_again(case, args.out, args.threads, {k: v for k, v in overrides.items() if k.startswith("encode")},
+                         args.fit_only)
         args.report = True
-    overrides = {} if args.steps is None else {"steps": args.steps}
     for case in [] if args.encode_only else (args.case or ([] if args.report else sorted(CASES))):
-        run_case(case, overrides, args.out, args.threads)
+        run_case(case, overrides, args.out, args.threads, args.fit_only, args.cache)
+    if args.fit_only and not args.encode_only:
+        return 0
     text = report(args.out)
     (args.out / "report.md").write_text(text + "\n")
     print(text)
