@@ -54,8 +54,7 @@ class FitConfig:
     w_learning_direction: float = option(100.0, "weight of the learning points' 1 - cos(grad u, target) [NS]")
     learning_until: float = option(0.4, "fraction of the steps during which learning points are used [NS: 20 of 50]")
     w_tv: float = option(20.0, "TV weight at step 0; it decays as w_tv / (1 + (k / k0)^2) [NS]")
-    # [NS] decays over 10 of its 50 L-BFGS epochs (0.2); with Adam, 0.5 measured better: candidate
-    # Hausdorff on dtore_noise0.01 0.025 -> 0.018, on noise0.0 0.013 -> 0.014 (README).
+    # [NS] decays over 10 of its 50 L-BFGS epochs (0.2); Adam wants a slower decay (docs/method.md, "Why the presets")
     tv_k0: float = option(0.5, "k0 of the TV decay as a fraction of the steps")
     tv: bool = option(True, "use the total variation of |grad u| (off: the paper's 'No TV' ablation)")
     learning: bool = option(True, "use the learning points (off: the paper's 'No learning loss' ablation)")
@@ -83,11 +82,7 @@ FIT_PRESETS: dict[str, dict] = {
     "fast": {},
     # the reference code's batch sizes (25k surface, 25k box) and 10k learning points
     "paper": dict(steps=1000, batch_surface=25_000, batch_box=25_000, learning_points=10_000, lr=1e-4, lr_final=1e-5),
-    # 2D glyphs and planar shapes, the default for 2D input. Measured on 17 DejaVu Sans glyphs at 256 px
-    # ("ABCabc&goeRxKMsw8", README): 300 steps of 1024 + 1024 + 500 points give the Betti numbers of every
-    # glyph and ball centres 0.4-0.9 px (mean) from the exact medial axis, mean |u| 0.44-0.95 px, as good
-    # as `fast` (|u| 0.62 px on 'g') in a fifth of the fit time; 200 steps broke 'x' (a spurious loop), 512 box
-    # points left a ghost interior beside 'C' (an extra component, at 300 and 400 steps).
+    # 2D glyphs and planar shapes, the default for 2D input (how it was chosen: docs/method.md, "Why the presets")
     "glyph": dict(steps=300, batch_surface=1024, batch_box=1024, learning_points=500),
 }
 
@@ -196,34 +191,10 @@ class SkeletonConfig:
 
 #: Skeleton settings of each preset (same names as FIT_PRESETS).
 SKELETON_PRESETS: dict[str, dict] = {
-    # A fitted field's |grad u| also dips off the medial axis: in the ripples a noisy fit leaves next to the
-    # surface, and on the flat stretch of a thick junction. Keeping the candidates whose dilated balls' normals
-    # span >= 150 degrees (the theta of the 2D corner pruning) took the candidates' Hausdorff error of the
-    # torus with noise 0.03 from 0.259 to 0.074 and of skel7's clean and sub25 inputs from 0.389 / 0.375 to
-    # 0.330 / 0.308 (on the same fits; 0.4 %, 5 % and 1 % of the candidates dropped, no sample left uncovered),
-    # and left the low-noise tori as they were.
+    # theta-medial candidates at 150 degrees (why: docs/method.md, "Why the presets")
     "fast": dict(medial_angle=150.0),
     "paper": dict(medial_angle=150.0),
-    # Strokes are thin relative to the box (half-width ~10 px of a 256 px glyph, ~0.07 in the unit box), so
-    # the 3D delta of 0.05 (7 px) merges strokes ('g' got a spurious loop in 2 of 6 fits). 1.5 % of the diagonal
-    # (4-4.6 px) gave the right Betti numbers on all 17 glyphs; 1 % gave 29 triangles instead of 11 on 12
-    # glyphs and left samples uncovered at corners, 2 % gave 'B' a third loop. 2000 samples (0.75 px apart
-    # on a 'g') give the same Betti numbers and ball counts (+-1) as 4000, in less sampling and tracing time.
-    # Historical glyphs have cracks and pinholes a few pixels wide that the clean letter does not, and a short
-    # fit leaves bubbles in thick junctions: a closing of 0.03 (4.2 px: slots up to 7 px, cavities up to 4 px
-    # deep) restored the clean Betti numbers on 12 of 13 failures of the glyph benchmark's first run (broken
-    # strokes, small holes, 3 clean glyphs; not an eroded serif 'm', split in three) and changed neither the
-    # Betti numbers nor the Hausdorff error of any of 7 glyphs that were right.
-    # Eroded hairlines split where the minimal cover spaces its balls out; joining the pieces along the
-    # candidates (connect) mended 2 of 7 eroded glyphs that were split (serif '2', '%'), and changed none of 5
-    # that were right. Linking the candidates by the field along their segment (not by a deep overlap) and
-    # joining the ends that close a broken loop round a real hole took the glyph benchmark's erosion from
-    # 85 % to 95 % of the clean topology, and its spurious endpoints from 32 to 22 (320 conditions).
-    # A minimal cover puts a ball in each corner of a stroke's cut end, and the skeleton then ends in the
-    # corner, not at the stroke's end: 150 degrees is the theta of that benchmark's reference axis (the usual
-    # theta-medial axis). A short fit sometimes closes a blob off the glyph (7-33 px away from the outline):
-    # 0.05 (7 px) skips them. Together, on the same 320 fits: spurious endpoints 78 -> 32, Hausdorff error of
-    # the clean glyphs 0.039 -> 0.029 of the diagonal, no topology lost.
+    # thin strokes, historical glyphs' cracks, eroded hairlines, cut stroke ends (why: docs/method.md, "Why the presets")
     "glyph": dict(samples=2000, delta_fraction=0.015, closing=0.03, connect=True, prune_angle=150.0,
                   support_distance=0.05),
 }
