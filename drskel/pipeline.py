@@ -307,7 +307,7 @@ def pipeline(
 def write_field_skeleton(out: Path, field, skeleton: Skeleton, source: str) -> dict:
     """The skeleton files of a fitted field's skeleton in ``out``, in input units; returns ``skeleton.json``'s summary.
 
-    What ``python -m drskel.skeleton`` and ``drskel.batch --task skeleton`` write: :func:`write_skeleton`, and for a
+    What ``python -m drskel.skeleton`` and the batch's skeleton task write: :func:`write_skeleton`, and for a
     2D field ``skeleton.svg`` and the graph, drawn over the field's zero level set
     (:func:`drskel.io.outlines.field_outline`; the input's outline is not stored with the field).
     """

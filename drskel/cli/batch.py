@@ -2,8 +2,8 @@
 
 INPUTS are files, folders (every supported file in them) and glob patterns; every ``drskel.fit``
 option applies to every shape. ``--task skeleton`` takes fitted fields (a fit batch's folder: every
-``field.npz`` in it) and the ``--skeleton-*`` options; ``--task morph`` morphs pairs of shapes
-(``--pairs``) with the ``--morph-*`` options. Default: a local Dask cluster of one worker process per core (one
+``field.npz`` in it) and the skeleton options (``--skeleton-delta`` ...); ``--task morph`` morphs pairs of shapes
+(``--pairs``) with the morph options (``--morph-steps`` ...). Default: a local Dask cluster of one worker process per core (one
 Dr.Jit thread each); ``--scheduler ADDRESS`` sends the shapes to a running Dask scheduler. A rerun
 with the same inputs and options skips the shapes already complete. Exit codes: 0 every shape
 done (or complete before), 1 some shape failed (see ``DIR/batch.csv``), 2 bad arguments or no
