@@ -176,6 +176,10 @@ def main(argv=None) -> int:
     parser.add_argument("--nise-pairs", nargs="*", default=None,
                         help="pairs of the nise runs (default: every pair of --pairs)")
     parser.add_argument("--steps", type=int, default=None, help="override the bench's morph steps")
+    parser.add_argument("--set", nargs="*", default=[], metavar="FIELD=VALUE",
+                        help="override MorphConfig fields of every run (e.g. lse_ramp=600); the runs' folders and "
+                        "labels get --tag")
+    parser.add_argument("--tag", default="", help="suffix of the runs' folders and method labels")
     parser.add_argument("--evaluate-only", action="store_true",
                         help="evaluate the runs already in --out (training only the missing ones)")
     parser.add_argument("--step-ratio", type=Path, default=None, metavar="PYTHON",
@@ -202,15 +206,26 @@ def main(argv=None) -> int:
     runs = [(p, m, 0) for p, m in runs]
     runs += [(p, "adaptive", seed) for seed in args.seeds if seed != 0 for p in args.pairs
              if p in shapes and "adaptive" in args.methods]
+    fields = {f.name: f.type for f in __import__("dataclasses").fields(MorphConfig)}
+    overrides = {}
+    for item in args.set:
+        name, _, value = item.partition("=")
+        if name not in fields:
+            parser.error(f"--set {item}: no MorphConfig field {name!r}")
+        kind = fields[name] if isinstance(fields[name], type) else {"int": int, "float": float, "bool": bool,
+                                                                    "str": str}[str(fields[name])]
+        overrides[name] = value.lower() in ("1", "true") if kind is bool else kind(value)
+    tag = f"_{args.tag}" if args.tag else ""
     rows, curves = [], {}
     for pair, method, seed in runs:
         g0, g1 = shapes[pair]
-        run = args.out / (f"{pair}_{method}" + (f"_seed{seed}" if seed else ""))
-        label = method + (f" seed{seed}" if seed else "")
+        run = args.out / (f"{pair}_{method}" + (f"_seed{seed}" if seed else "") + tag)
+        label = method + (f" seed{seed}" if seed else "") + (f" {args.tag}" if args.tag else "")
         if not args.evaluate_only or not (run / "morph.npz").exists():
             settings = dict(BENCH_2D if g0.dim == 2 else BENCH_3D)
             if args.steps:
                 settings["steps"] = args.steps
+            settings.update(overrides)
             tic = time.perf_counter()
             morph(g0, g1, run, MorphConfig(method=method, seed=seed, **settings), frames=11, skeletons=True)
             print(f"{pair} {label}: trained and written in {time.perf_counter() - tic:.0f} s", flush=True)

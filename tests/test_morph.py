@@ -173,6 +173,36 @@ def test_parameter_gradient_of_each_loss_term(method, dim):
                                  what=f"{method} {dim}D {name}")
 
 
+def test_level_set_weight_ramp_and_its_parameter_gradient():
+    config = MorphConfig(lse_ramp=100, lse_ramp_start=1e-2)
+    weights = [config.lse_weight(k) for k in (0, 50, 100, 500)]
+    assert np.allclose(weights, [1e3, 1e4, 1e5, 1e5], rtol=1e-12)
+    assert MorphConfig().lse_weight(0) == MorphConfig().w_lse
+    with pytest.raises(InputError, match="lse_ramp"):
+        MorphConfig(lse_ramp=-1)
+    with pytest.raises(InputError, match="lse_ramp_start"):
+        MorphConfig(lse_ramp_start=0.0)
+    method, dim = "adaptive", 2
+    f_spec, v_spec, f, v = nets(method, dim, seed=6)
+    params = np.concatenate([f, v])
+    batch = batch64(method, dim)
+    split = f_spec.param_count
+
+    def loss(flat, step=37):
+        UInt = dr.uint32_array_t(type(flat))
+        f_flat = dr.gather(type(flat), flat, dr.arange(UInt, split))
+        v_flat = dr.gather(type(flat), flat, dr.arange(UInt, split, len(params)))
+        return morph_loss(config, dim, f_spec, v_spec, f_flat, v_flat, batch, step)
+
+    total, terms = loss(flat64(params))
+    weights = {"lse": config.lse_weight(37), "dirichlet": config.w_dirichlet, "neumann": config.w_neumann,
+               "eikonal": config.w_eikonal, "kinetic": config.w_kinetic}
+    expected = sum(weights[name] * float(terms[name].array[0]) for name in losses.TERMS)
+    assert np.isclose(float(total.array[0]), expected, rtol=1e-12)
+    check_parameter_gradient(lambda flat: loss(flat)[0], params, count=12, rtol=1e-5, atol=1e-4,
+                             what="adaptive 2D total on the lse ramp")
+
+
 # ---------------------------------------------------------------------- exact shapes
 def test_exact_shapes_are_signed_distances_with_their_gradients():
     rng = np.random.default_rng(0)

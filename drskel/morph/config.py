@@ -57,6 +57,11 @@ class MorphConfig:
     w_dirichlet: float = option(1e4, "weight of mean (f - g_i)^2 at t = i, box and surface points [VPM]")
     w_neumann: float = option(10.0, "weight of mean 1 - cos(grad f, grad g_i) at t = i [VPM]")
     w_eikonal: float = option(1.0, "weight of mean (|grad f| - 1)^2 over space-time [VPM]")
+    lse_ramp: int = option(
+        0, "continuation of the level-set term: its weight grows geometrically from lse_ramp_start x w_lse at the "
+        "morph's first step to w_lse at this step, and stays there (0: none, the full weight from the start). "
+        "Meant against the static trap (f the same at every t, V ~ 0: docs/morph.md)")
+    lse_ramp_start: float = option(1e-2, "the level-set weight's factor at the first morph step when lse_ramp > 0")
     w_kinetic: float = option(0.0, "weight of mean |V|^2 over space-time, the flow's kinetic energy [BB] (not in "
                               "[VPM]): prefers the constant-speed, least-deforming motion")
     # --- schedule
@@ -81,6 +86,13 @@ class MorphConfig:
     volume_tolerance: float = option(1e-4, "relative volume agreement of the rescaling")
     seed: int = option(0, "random seed (initialisation and samples)")
 
+    def lse_weight(self, step: int) -> float:
+        """The level-set term's weight at morph step ``step``: ``w_lse``, or on the ``lse_ramp`` continuation
+        ``w_lse * lse_ramp_start ** (1 - step / lse_ramp)`` up to step ``lse_ramp``."""
+        if self.lse_ramp <= 0 or step >= self.lse_ramp:
+            return self.w_lse
+        return self.w_lse * self.lse_ramp_start ** (1.0 - step / self.lse_ramp)
+
     def __post_init__(self):
         if self.method not in METHODS:
             raise InputError(f"method: expected one of {', '.join(METHODS)}, got {self.method!r}")
@@ -89,13 +101,14 @@ class MorphConfig:
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or value < 1:
                 raise InputError(f"{name}: expected a positive integer, got {value!r}")
-        if self.pretrain_steps < 0 or self.warmup < 0:
-            raise InputError(f"pretrain_steps, warmup: expected >= 0, got {self.pretrain_steps}, {self.warmup}")
+        if self.pretrain_steps < 0 or self.warmup < 0 or self.lse_ramp < 0:
+            raise InputError(f"pretrain_steps, warmup, lse_ramp: expected >= 0, got {self.pretrain_steps}, "
+                             f"{self.warmup}, {self.lse_ramp}")
         for name in ("near_fraction", "ends_near_fraction"):
             if not 0.0 <= getattr(self, name) <= 1.0:
                 raise InputError(f"{name}: expected a value in [0, 1], got {getattr(self, name)}")
         for name in ("lr", "lr_final", "pretrain_lr", "pretrain_lr_final", "velocity_lr_factor", "omega0",
-                     "velocity_omega0", "near_sigma", "volume_tolerance"):
+                     "velocity_omega0", "near_sigma", "volume_tolerance", "lse_ramp_start"):
             if not getattr(self, name) > 0:
                 raise InputError(f"{name}: expected a positive number, got {getattr(self, name)!r}")
         for name in ("shell", "beta", "w_lse", "w_dirichlet", "w_neumann", "w_eikonal",

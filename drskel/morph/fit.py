@@ -175,8 +175,9 @@ def draw_batch(pools: Pools, config: MorphConfig, rng: np.random.Generator, nise
                  _tensor(np.concatenate(vals)), columns(_tensor(grad_e)))
 
 
-def morph_loss(config: MorphConfig, dim: int, f_spec, v_spec, f_flat, v_flat, batch: Batch):
-    """The weighted loss of one step and its unweighted terms (each parameter buffer sliced once)."""
+def morph_loss(config: MorphConfig, dim: int, f_spec, v_spec, f_flat, v_flat, batch: Batch, step: int | None = None):
+    """The weighted loss of one step and its unweighted terms (each parameter buffer sliced once); ``step``: the
+    morph step, for the level-set weight's continuation (:meth:`MorphConfig.lse_weight`; None: ``w_lse``)."""
     T = type(batch.x)
     f_layers = unflatten(f_spec, f_flat)
     v_layers = unflatten(v_spec, v_flat) if v_spec is not None else None
@@ -190,7 +191,7 @@ def morph_loss(config: MorphConfig, dim: int, f_spec, v_spec, f_flat, v_flat, ba
         "eikonal": losses.eikonal(st.grad_columns),
         "kinetic": losses.kinetic(V),
     }
-    weights = {"lse": config.w_lse, "dirichlet": config.w_dirichlet, "neumann": config.w_neumann,
+    weights = {"lse": config.w_lse if step is None else config.lse_weight(step), "dirichlet": config.w_dirichlet, "neumann": config.w_neumann,
                "eikonal": config.w_eikonal, "kinetic": config.w_kinetic}
     total = sum(dr.opaque(T, weights[name]) * term for name, term in terms.items())
     return total, terms
@@ -283,7 +284,7 @@ def fit_morph(g0, g1, config: MorphConfig, callback: Callable | None = None, res
 
     def step_loss(step, params, rng):
         batch = draw_batch(pools, config, rng, nise)
-        return morph_loss(config, dim, f_spec, v_spec, params["f"], params.get("v"), batch)
+        return morph_loss(config, dim, f_spec, v_spec, params["f"], params.get("v"), batch, step)
 
     def rates(step):
         lr = cosine_lr(step, config.steps, config.lr, config.lr_final, config.warmup)
