@@ -50,8 +50,8 @@ class MorphConfig:
     near_fraction: float = option(0.5, "fraction of the space-time points drawn near S0 or S1 (Gaussian offsets)")
     near_sigma: float = option(0.1, "standard deviation of those offsets")
     ends_near_fraction: float = option(
-        0.5, "fraction of the Dirichlet/Neumann box points at t = 0 and 1 drawn near S_i (the same offsets): on the "
-        "translated disk, 0.5 took the area drift from 1.0 % to 0.25 % (0: uniform in the box, the reference's)")
+        0.5, "fraction of the Dirichlet/Neumann box points at t = 0 and 1 drawn near S_i (the same offsets; 0: "
+        "uniform in the box, the reference's; why 0.5: docs/morph.md)")
     # --- loss weights [VPM] (squared terms)
     w_lse: float = option(1e5, "weight of mean (d_t f + <grad f, V>)^2 over space-time [VPM]")
     w_dirichlet: float = option(1e4, "weight of mean (f - g_i)^2 at t = i, box and surface points [VPM]")

@@ -14,7 +14,7 @@ from __future__ import annotations
 import numpy as np
 
 from drskel.errors import InputError
-from drskel.skeleton.meshing import SkeletalMesh
+from drskel.skeleton.meshing import SkeletalMesh, prune_ends
 from drskel.skeleton.selection import coverage_matrix
 from drskel.validate import as_points, check_delta
 
@@ -53,45 +53,19 @@ def prune_ligatures(mesh: SkeletalMesh, samples, delta: float, dilation: float) 
     wide = coverage_matrix(samples, mesh.vertices, mesh.radii, dilation * delta)
     near = np.asarray(wide.sum(axis=1)).ravel()  # per sample: kept balls whose wide ball holds it
     wide = wide.tocsc()
-    neighbours = [set() for _ in range(n)]
-    for a, b in mesh.edges.tolist():
-        neighbours[a].add(b)
-        neighbours[b].add(a)
-    in_triangle = np.zeros(n, dtype=bool)
-    in_triangle[mesh.triangles.ravel()] = True
 
     def column(matrix, vertex: int) -> np.ndarray:
         return matrix.indices[matrix.indptr[vertex]:matrix.indptr[vertex + 1]]
 
     def prunable(vertex: int) -> bool:
-        if in_triangle[vertex] or len(neighbours[vertex]) != 1:
-            return False
-        (neighbour,) = neighbours[vertex]
         covered = column(own, vertex)
-        if len(neighbours[neighbour]) < 2 or len(covered) == 0:
-            return False
         # Other kept balls near each covered sample: all of them, less this one where its wide ball holds it.
-        return bool((near[covered] - np.isin(covered, column(wide, vertex)) >= 1).all())
+        return len(covered) > 0 and bool((near[covered] - np.isin(covered, column(wide, vertex)) >= 1).all())
 
-    kept = np.ones(n, dtype=bool)
-    stack = [v for v in range(n) if prunable(v)][::-1]
-    while stack:
-        vertex = stack.pop()
-        if not kept[vertex] or not prunable(vertex):
-            continue
-        (neighbour,) = neighbours[vertex]
-        neighbours[neighbour].discard(vertex)
-        neighbours[vertex].clear()
-        kept[vertex] = False
+    def removed(vertex: int) -> None:
         near[column(wide, vertex)] -= 1
-        stack.append(neighbour)
-    removed = int(n - kept.sum())
-    if removed == 0:
-        return mesh, 0
-    index = np.cumsum(kept) - 1
-    edges = mesh.edges[kept[mesh.edges].all(axis=1)]
-    return SkeletalMesh(vertices=mesh.vertices[kept], radii=mesh.radii[kept], edges=index[edges],
-                        triangles=index[mesh.triangles]), removed
+
+    return prune_ends(mesh, prunable, removed)
 
 
 #: An end is extended only by a candidate at least this fraction of delta beyond it (less is the cover's jitter).

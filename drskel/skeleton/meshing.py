@@ -17,6 +17,7 @@ from __future__ import annotations
 import dataclasses
 import itertools
 import logging
+from collections.abc import Callable
 
 import numpy as np
 from scipy.spatial import ConvexHull, QhullError, cKDTree
@@ -478,31 +479,47 @@ def prune_corner_spurs(mesh: SkeletalMesh, samples, normals, delta: float, angle
     if normals.shape != samples.shape:
         raise InputError(f"normals: expected one per sample, shape {samples.shape}, got {normals.shape}")
     delta = check_delta(delta)
+    narrow = narrow_normal_spans(coverage_matrix(samples, mesh.vertices, mesh.radii, delta), normals, angle)
+    return prune_ends(mesh, lambda vertex: bool(narrow[vertex]))
+
+
+def prune_ends(mesh: SkeletalMesh, prunable: Callable[[int], bool],
+               on_removed: Callable[[int], None] | None = None) -> tuple[SkeletalMesh, int]:
+    """Remove the ends of ``mesh`` that ``prunable`` accepts, repeatedly along each spur.
+
+    An end is a vertex of degree one in no triangle, hanging from a vertex that keeps another edge (so the
+    number of components and loops stays). Each end for which ``prunable(vertex)`` holds is removed
+    (``on_removed(vertex)`` is told), then the vertex it hung from is tested in turn. The one loop of the
+    corner-spur and ligature prunings (:func:`prune_corner_spurs`, :func:`drskel.skeleton.cleanup.prune_ligatures`).
+
+    Returns the pruned mesh (the kept vertices in their order) and the number of vertices removed.
+    """
     n = len(mesh.vertices)
     neighbours = [set() for _ in range(n)]
-    for a, b in mesh.edges:
-        neighbours[a].add(int(b))
-        neighbours[b].add(int(a))
+    for a, b in mesh.edges.tolist():
+        neighbours[a].add(b)
+        neighbours[b].add(a)
     in_triangle = np.zeros(n, dtype=bool)
     in_triangle[mesh.triangles.ravel()] = True
-    narrow = narrow_normal_spans(coverage_matrix(samples, mesh.vertices, mesh.radii, delta), normals, angle)
 
-    def prunable(vertex: int) -> bool:
+    def removable(vertex: int) -> bool:
         if in_triangle[vertex] or len(neighbours[vertex]) != 1:
             return False
         (neighbour,) = neighbours[vertex]
-        return len(neighbours[neighbour]) >= 2 and narrow[vertex]
+        return len(neighbours[neighbour]) >= 2 and prunable(vertex)
 
     kept = np.ones(n, dtype=bool)
-    stack = [v for v in range(n) if prunable(v)]
+    stack = [v for v in range(n) if removable(v)]
     while stack:
         vertex = stack.pop()
-        if not kept[vertex] or not prunable(vertex):
+        if not kept[vertex] or not removable(vertex):
             continue
         (neighbour,) = neighbours[vertex]
         neighbours[neighbour].discard(vertex)
         neighbours[vertex].clear()
         kept[vertex] = False
+        if on_removed is not None:
+            on_removed(vertex)
         stack.append(neighbour)
     removed = int(n - kept.sum())
     if removed == 0:
