@@ -47,7 +47,6 @@ apart. Each post-processing time is the skeleton stage's wall time on 1 Dr.Jit t
 from __future__ import annotations
 
 import argparse
-import csv
 import dataclasses
 import math
 import sys
@@ -400,18 +399,6 @@ def run_row(shape: Shape, name: str, fit_config, skeleton_base: dict, fields: Pa
     return records
 
 
-def write_csv(path: Path, records: list[dict]) -> None:
-    with open(path, "w", newline="") as handle:
-        writer = csv.DictWriter(handle, COLUMNS)
-        writer.writeheader()
-        for record in records:
-            writer.writerow({key: record.get(key, "") for key in COLUMNS})
-
-
-def read_csv(path: Path) -> list[dict]:
-    return tables.read_csv(path)
-
-
 def _mean(values) -> float | None:
     values = [v for v in values if isinstance(v, (int, float)) and not (isinstance(v, float) and math.isnan(v))]
     return float(np.mean(values)) if values else None
@@ -548,7 +535,7 @@ def main() -> int:
         return 0
     mcf = _mcf_records(args.mcf) if args.mcf is not None else []
     if args.report_only:
-        (out / "branching.md").write_text(report(read_csv(csv_path) + mcf, note))
+        (out / "branching.md").write_text(report(tables.read_csv(csv_path) + mcf, note))
         return 0
 
     import drskel  # noqa: F401  (chooses the libLLVM before Dr.Jit loads)
@@ -564,7 +551,7 @@ def main() -> int:
         jobs = [(generate("Y", 0), "clean")]
     methods = tuple(m for m in METHODS if args.methods is None or m.name in args.methods)
     out.mkdir(parents=True, exist_ok=True)
-    records = read_csv(csv_path) if csv_path.exists() and not args.quick else []
+    records = tables.read_csv(csv_path) if csv_path.exists() and not args.quick else []
     for shape, name in jobs:
         tic = time.perf_counter()
         if args.fit_only:
@@ -578,7 +565,7 @@ def main() -> int:
         done = {(r["method"]) for r in new}
         records = [r for r in records if not (r["shape"] == shape.name and r["condition"] == name
                                               and r["method"] in done)] + new
-        write_csv(csv_path, records)
+        tables.write_csv(csv_path, records, COLUMNS)
         for r in new:
             print(f"{shape.name:>8s} {name:<6s} {r['method']:<18s} skel HD {r.get('skel_hd', float('nan')):.4f} "
                   f"curve HD {r.get('curve_hd', float('nan')):.4f} counts {r.get('curve_branches')}/"
@@ -598,7 +585,7 @@ def main() -> int:
 def _mcf_records(path: Path) -> list[dict]:
     """The records of ``scripts/mcf_branching.py``'s CSV, with the fields the report needs."""
     records = []
-    for record in read_csv(path):
+    for record in tables.read_csv(path):
         family = record["shape"].rstrip("0123456789")
         records.append({**record, "family": family, "seed": int(record["shape"][len(family):])})
     return records

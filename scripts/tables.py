@@ -331,12 +331,12 @@ def _fmt(value, digits: int = 4) -> str:
     return f"{value:.{digits}f}" if isinstance(value, float) else str(value)
 
 
-def write_csv(path: Path, records: list[dict]) -> None:
+def write_csv(path: Path, records: list[dict], columns=COLUMNS) -> None:
     with open(path, "w", newline="") as f:
-        writer = csv.DictWriter(f, COLUMNS)
+        writer = csv.DictWriter(f, columns)
         writer.writeheader()
         for record in records:
-            writer.writerow({key: record.get(key, "") for key in COLUMNS})
+            writer.writerow({key: record.get(key, "") for key in columns})
 
 
 def read_csv(path: Path) -> list[dict]:

@@ -233,6 +233,6 @@ def test_bench_quick(tmp_path):
                              "--fields", str(tmp_path / "fields"), "--methods", "before", "final", "Coverage Axis"],
                             capture_output=True, text=True, timeout=900)
     assert result.returncode == 0, result.stderr
-    records = bench.read_csv(tmp_path / "branching.csv")
+    records = bench.tables.read_csv(tmp_path / "branching.csv")
     assert {r["method"] for r in records} == {"before", "final", "Coverage Axis"}
     assert "Tuning seeds" in (tmp_path / "branching.md").read_text()
