@@ -150,19 +150,16 @@ def expand_inputs(inputs: Sequence[str | os.PathLike], task: str = "fit") -> lis
     counts: dict[str, int] = {}
     for name, _ in unique:
         counts[name] = counts.get(name, 0) + 1
-    specs, taken = [], set()
+    specs = []
     for name, path in unique:
         if counts[name] > 1 or name in (ERRORS, "") or name.startswith("."):
             name = f"{name.lstrip('.')}_{path.suffix.lstrip('.').lower()}"
-        base, k = name, 2
-        while name in taken:
-            name, k = f"{base}_{k}", k + 1
-        taken.add(name)
         specs.append(ShapeSpec(name, path))
-    return specs
+    return _unique_names(specs)
 
 
 def _unique_names(specs: list[ShapeSpec]) -> list[ShapeSpec]:
+    """``specs`` with a name taken before numbered (``b``, ``b_2``, ``b_3``...), in order."""
     taken, unique = set(), []
     for spec in specs:
         name, k = spec.name, 2

@@ -59,10 +59,9 @@ class MorphConfig:
     w_eikonal: float = option(1.0, "weight of mean (|grad f| - 1)^2 over space-time [VPM]")
     lse_ramp: int = option(
         0, "continuation of the level-set term: its weight grows geometrically from lse_ramp_start x w_lse at the "
-        "morph's first step to w_lse at this step, and stays there (0: none, the full weight from the start). "
-        "Against the static trap (f the same at every t, V ~ 0): it took cylinder -> torus from drift 22 % and no "
-        "topology change to 9 % and one (600 of 2000 steps), but the rotated square fell into the trap with it at "
-        "the full schedule (drift 0.74 % -> 6.9 %), so it is off (docs/morph.md)")
+        "morph's first step to w_lse at this step, and stays there (0: none, the full weight from the start); "
+        "against the static trap (f the same at every t, V ~ 0), off because it traps the rotated square "
+        "(measurements: docs/morph.md)")
     lse_ramp_start: float = option(1e-2, "the level-set weight's factor at the first morph step when lse_ramp > 0")
     w_kinetic: float = option(0.0, "weight of mean |V|^2 over space-time, the flow's kinetic energy [BB] (not in "
                               "[VPM]): prefers the constant-speed, least-deforming motion")

@@ -68,7 +68,7 @@ class TemplateConfig:
     encode_lr: float = option(5e-2, "learning rate of encode() (cosine decay to a twentieth of it)")
     encode_starts: int = option(
         8, "starts of encode(): the training codes' mean and the training codes of lowest loss on the shape; the "
-        "code of lowest loss wins (on the 8 poses' held-out square the starts ended at IoU 0.72 to 0.97)")
+        "code of lowest loss wins (why several: docs/template.md)")
     # --- data
     extent: float = option(0.7, "file inputs: the shapes' joint bounding box is scaled so its largest half-side is this")
     samples: int = option(20_000, "points sampled on a mesh or an outline (the signed distance of file inputs)")
