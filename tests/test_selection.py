@@ -53,6 +53,21 @@ def test_coverage_matrix_matches_brute_force(dim):
     np.testing.assert_array_equal(coverage.toarray(), distances <= radii + 0.05)
 
 
+def test_narrow_normal_spans_of_a_cap_with_and_without_a_far_pair():
+    # 2000 normals in a cap of half-angle 74 degrees: every pair under 148, narrow at 150 without testing pairs;
+    # then two opposite rim normals of half-angle 75.5: one pair at 151 degrees, wide.
+    rng = np.random.default_rng(3)
+    polar = np.radians(74.0) * np.sqrt(rng.uniform(0, 1, 2000))
+    azimuth = rng.uniform(0, 2 * np.pi, 2000)
+    cap = np.stack([np.sin(polar) * np.cos(azimuth), np.sin(polar) * np.sin(azimuth), np.cos(polar)], axis=1)
+    rim = np.radians(75.5)
+    pair = np.array([[np.sin(rim), 0.0, np.cos(rim)], [-np.sin(rim), 0.0, np.cos(rim)]])
+    for normals, expected in ((cap, True), (np.concatenate([cap, pair]), False)):
+        coverage = scipy.sparse.csr_matrix(np.ones((len(normals), 1), dtype=bool))
+        assert selection.narrow_normal_spans(coverage, normals, 150.0)[0] == expected
+        assert ((normals @ normals.T).min() >= np.cos(np.radians(150.0))) == expected
+
+
 @pytest.mark.parametrize("dim", [2, 3])
 def test_narrow_normal_spans_match_all_pairs(dim):
     rng = np.random.default_rng(5)

@@ -400,7 +400,7 @@ def medial_candidates(candidates: Candidates, samples: SurfaceSamples, delta: fl
     Candidates
         The kept ones, in their order.
     """
-    coverage = coverage_matrix(samples.points, candidates.points, candidates.radius, delta)
+    coverage = coverage_matrix(samples.points, candidates.points, candidates.radius, delta, by_ball=True)
     kept = ~narrow_normal_spans(coverage, samples.normals, angle)
     log.info("medial: %d of %d candidates kept (their covered normals span >= %g degrees)", kept.sum(),
              len(candidates), angle)

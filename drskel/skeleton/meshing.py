@@ -479,7 +479,8 @@ def prune_corner_spurs(mesh: SkeletalMesh, samples, normals, delta: float, angle
     if normals.shape != samples.shape:
         raise InputError(f"normals: expected one per sample, shape {samples.shape}, got {normals.shape}")
     delta = check_delta(delta)
-    narrow = narrow_normal_spans(coverage_matrix(samples, mesh.vertices, mesh.radii, delta), normals, angle)
+    coverage = coverage_matrix(samples, mesh.vertices, mesh.radii, delta, by_ball=True)
+    narrow = narrow_normal_spans(coverage, normals, angle)
     return prune_ends(mesh, lambda vertex: bool(narrow[vertex]))
 
 

@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import dataclasses
 import heapq
+import itertools
 import logging
 import math
 import time
@@ -117,7 +118,7 @@ class Selection:
     components: int = 1
 
 
-def coverage_matrix(samples, centers, radii, delta: float) -> scipy.sparse.csr_matrix:
+def coverage_matrix(samples, centers, radii, delta: float, by_ball: bool = False) -> scipy.sparse.csr_matrix:
     """Which dilated candidate ball covers which sample.
 
     Parameters
@@ -130,10 +131,13 @@ def coverage_matrix(samples, centers, radii, delta: float) -> scipy.sparse.csr_m
         Candidate radii ``r_j`` (>= 0).
     delta : float
         Dilation (> 0), same units as the coordinates.
+    by_ball : bool
+        Return the CSC layout (columns by ball), in which it is built: what a test of each
+        ball's samples reads, without a conversion each way.
 
     Returns
     -------
-    scipy.sparse.csr_matrix, shape (M, K), bool
+    scipy.sparse.csr_matrix (csc_matrix with ``by_ball``), shape (M, K), bool
         ``D[i, j]`` is True iff ``||s_i - c_j|| <= r_j + delta``. Built with one k-d
         tree ball query per candidate, O((M + K) log M + nnz).
     """
@@ -141,13 +145,14 @@ def coverage_matrix(samples, centers, radii, delta: float) -> scipy.sparse.csr_m
     centers = as_points(centers, "centers", samples.shape[1])
     radii = as_radii(radii, len(centers))
     delta = check_delta(delta)
-    per_candidate = cKDTree(samples).query_ball_point(centers, radii + delta, return_sorted=False, workers=-1)
-    counts = np.fromiter((len(rows) for rows in per_candidate), dtype=np.int64, count=len(centers))
-    rows = np.fromiter((i for rows in per_candidate for i in rows), dtype=np.int64, count=int(counts.sum()))
+    per_candidate = cKDTree(samples).query_ball_point(centers, radii + delta, return_sorted=True, workers=-1)
+    counts = np.fromiter(map(len, per_candidate), dtype=np.int64, count=len(centers))
+    # One C-level pass over the lists: a generator over the nnz entries took half the time of a large coverage.
+    rows = np.fromiter(itertools.chain.from_iterable(per_candidate), dtype=np.int64, count=int(counts.sum()))
     indptr = np.concatenate([[0], np.cumsum(counts)])
     by_candidate = scipy.sparse.csc_matrix((np.ones(len(rows), dtype=bool), rows, indptr),
                                            shape=(len(samples), len(centers)))
-    return by_candidate.tocsr()
+    return by_candidate if by_ball else by_candidate.tocsr()
 
 
 def narrow_normal_spans(coverage, normals, angle: float) -> np.ndarray:
@@ -177,9 +182,10 @@ def narrow_normal_spans(coverage, normals, angle: float) -> np.ndarray:
     -----
     Exact. Most balls are decided in O(m) for m covered samples: two sweeps (the normal
     farthest from the first one, then the one farthest from it) usually find a wide pair;
-    only the balls that are narrow, or nearly, need all m^2 pairs (in blocks).
+    the balls that are narrow, or nearly, test the normals far from their mean direction against
+    all the others (in blocks): O(m) pairs for a narrow patch, m^2 only when most are far.
     """
-    coverage = _as_coverage(coverage).tocsc()
+    coverage = _as_coverage(coverage, scipy.sparse.csc_matrix)
     normals = as_points(normals, "normals")
     if normals.shape[0] != coverage.shape[0]:
         raise InputError(f"normals: expected one per sample of the coverage, {coverage.shape[0]}, "
@@ -188,35 +194,75 @@ def narrow_normal_spans(coverage, normals, angle: float) -> np.ndarray:
         raise InputError(f"angle: expected degrees in (0, 180], got {angle!r}")
     least_cosine = math.cos(math.radians(angle))
     starts, rows = coverage.indptr, coverage.indices
-    counts = np.diff(starts)
-    nonempty = np.flatnonzero(counts)
-    column = np.repeat(np.arange(coverage.shape[1]), counts)
     undecided = np.zeros(coverage.shape[1], dtype=bool)
+    # Balls in runs of about SPAN_BLOCK covered entries: the sweeps' temporaries stay in cache.
+    edges = np.searchsorted(starts, np.arange(0, starts[-1], SPAN_BLOCK), side="right") - 1
+    edges = np.unique(np.concatenate([edges, [coverage.shape[1]]]))
+    for first, last in zip(edges[:-1], edges[1:]):
+        block = slice(starts[first], starts[last])
+        undecided[first:last] = _wide_pair_missed(rows[block], np.diff(starts[first:last + 1]), normals, least_cosine)
+    narrow = np.zeros(coverage.shape[1], dtype=bool)
+    for ball in np.flatnonzero(undecided):
+        narrow[ball] = _within_angle(normals[rows[starts[ball]:starts[ball + 1]]], math.radians(angle), least_cosine)
+    return narrow
+
+
+#: Covered entries per run of balls in :func:`narrow_normal_spans` (a few MB of temporaries).
+SPAN_BLOCK = 1 << 16
+
+
+def _wide_pair_missed(rows: np.ndarray, counts: np.ndarray, normals: np.ndarray, least_cosine: float) -> np.ndarray:
+    """The two sweeps of :func:`narrow_normal_spans` over consecutive balls: ``rows`` their covered samples (grouped
+    by ball), ``counts`` (k,) how many each. True where a ball covers samples and the sweeps found no two normals
+    with a cosine below ``least_cosine``."""
+    nonempty = np.flatnonzero(counts)
+    undecided = np.zeros(len(counts), dtype=bool)
+    if not len(nonempty):
+        return undecided
+    starts = np.concatenate([[0], np.cumsum(counts)])
+    column = np.repeat(np.arange(len(counts)), counts)
+    covered = normals[rows]
     undecided[nonempty] = True
-    reference = np.zeros(coverage.shape[1], dtype=np.int64)
-    reference[nonempty] = rows[starts[nonempty]]
+    reference = np.zeros(len(counts), dtype=np.int64)
+    reference[nonempty] = starts[nonempty]
     for _sweep in range(2):  # from the first covered normal, then from the one farthest from it
-        cosines = np.einsum("ij,ij->i", normals[rows], normals[reference[column]])
+        cosines = np.einsum("ij,ij->i", covered, covered[reference[column]])
         least = np.minimum.reduceat(cosines, starts[nonempty])
         undecided[nonempty] &= least >= least_cosine
         # Each ball's first entry that reaches its least cosine (entries are grouped by ball).
         at_least = np.flatnonzero(cosines <= np.repeat(least, counts[nonempty]))
         first = np.diff(column[at_least], prepend=-1) != 0
-        reference[nonempty] = rows[at_least[first]]
-    narrow = np.zeros(coverage.shape[1], dtype=bool)
-    for ball in np.flatnonzero(undecided):
-        covered = normals[rows[starts[ball]:starts[ball + 1]]]
-        narrow[ball] = all((block @ covered.T).min() >= least_cosine
-                           for block in np.array_split(covered, max(1, len(covered) // 1024)))
-    return narrow
+        reference[nonempty] = at_least[first]
+    return undecided
 
 
-def _as_coverage(coverage) -> scipy.sparse.csr_matrix:
+def _within_angle(covered: np.ndarray, angle: float, least_cosine: float) -> bool:
+    """Whether every two of the unit vectors ``covered`` (m, dim) make an angle below ``angle`` (radians), i.e.
+    their least pairwise cosine is ``>= least_cosine``: the all-pairs answer, in O(m) pairs where it can.
+
+    Angles on the sphere obey the triangle inequality: with ``alpha_i`` the angle of vector i from their mean
+    direction, ``angle(i, j) <= alpha_i + alpha_j``. So a pair at ``angle`` or more has a vector at
+    ``angle / 2`` or more from the mean, and only those (``far``) need testing against all; none far: narrow. The
+    margin keeps the rounding of the cosines from deciding otherwise than the all-pairs products would.
+    """
+    mean = covered.sum(axis=0)
+    length = np.linalg.norm(mean)
+    if length > 0:
+        from_mean = np.arccos(np.clip(covered @ (mean / length), -1.0, 1.0))
+        covered_far = covered[from_mean >= angle / 2 - 1e-6]
+    else:
+        covered_far = covered
+    return all((block @ covered.T).min() >= least_cosine
+               for block in np.array_split(covered_far, max(1, len(covered_far) // 1024)) if len(block))
+
+
+def _as_coverage(coverage, layout=scipy.sparse.csr_matrix):
+    """``coverage`` as a boolean ``layout`` (CSR: rows by sample; CSC: columns by ball) without stored zeros."""
     if not scipy.sparse.issparse(coverage) or coverage.ndim != 2:
         raise InputError(f"coverage: expected a 2-D scipy.sparse matrix (samples x candidates), "
                          f"got {type(coverage).__name__}; build it with coverage_matrix()")
     # A copy: eliminate_zeros works in place and the caller's matrix stays untouched.
-    matrix = scipy.sparse.csr_matrix(coverage, dtype=bool, copy=True)
+    matrix = layout(coverage, dtype=bool, copy=True)
     matrix.eliminate_zeros()
     return matrix
 
