@@ -371,3 +371,18 @@ def test_morph_task_command_line(tmp_path):
     missing = subprocess.run(batch_command("--task", "morph", "--out", str(tmp_path / "o2")), env=child_env(),
                              capture_output=True, text=True, timeout=120)
     assert missing.returncode == 2 and "at least one INPUT" in missing.stderr
+
+
+def test_running_counts_at_most_each_workers_threads():
+    from drskel.batch import _running
+
+    class Client:  # what the progress bar reads of a dask.distributed.Client
+        def nthreads(self):
+            return {"w1": 1, "w2": 2}
+
+        def processing(self):
+            return {"w1": ("a", "b", "other"), "w2": ("c",)}
+
+    # w1 holds two of the batch's tasks but runs one; w2 runs its one.
+    assert _running(Client(), {"a", "b", "c"}) == 2
+    assert _running(object(), {"a"}) == 0

@@ -791,8 +791,12 @@ class BatchProgress:
 
 
 def _running(client, keys: set) -> int:
+    """Shapes being worked on: a worker's tasks of ``keys``, at most its threads (the scheduler hands a worker
+    more than it runs, the rest wait in its queue)."""
     try:
-        return sum(1 for tasks in client.processing().values() for key in tasks if key in keys)
+        threads = client.nthreads()
+        return sum(min(threads.get(worker, 1), sum(1 for key in tasks if key in keys))
+                   for worker, tasks in client.processing().items())
     except Exception:  # noqa: BLE001 (the count is cosmetic)
         return 0
 
