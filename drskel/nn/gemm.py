@@ -13,12 +13,14 @@ threads (numpy releases the GIL): a tall product by rows, a weight gradient (a s
 inner dimension K) into K-chunks of a fixed size whose partial products are summed in chunk order. So results do
 not depend on the thread count (the blocks, not the threads, fix the order of every sum), and waiting threads
 sleep instead of spinning: OpenBLAS's own threads busy-wait between products, which under shared cores made a
-2-thread step 10x slower.
+2-thread step 10x slower. Dr.Jit's own worker threads poll for work for a while after each kernel, so they are
+stopped while the blocks run (:func:`_dr_workers_parked`).
 """
 
 from __future__ import annotations
 
 import concurrent.futures
+import contextlib
 import threading
 
 import drjit as dr
@@ -79,8 +81,33 @@ def _run(tasks, threads: int) -> None:
         future.result()
 
 
+@contextlib.contextmanager
+def _dr_workers_parked(threads: int):
+    """Dr.Jit's LLVM worker threads stopped while the BLAS blocks run, restarted after.
+
+    A worker polls for new work some 500 000 times (tens of milliseconds) after each kernel before it sleeps,
+    and drskel's GEMMs follow kernels at once: on two cores the polling worker took a core from the BLAS blocks
+    (and slowed a product run whole on the other core), so that a 2-thread step's products ran no faster than on
+    one thread. Stopping and restarting it costs a few
+    microseconds; the inputs are evaluated by then, so no kernel is in flight. Results do not change.
+    """
+    dr.set_thread_count(1)
+    try:
+        yield
+    finally:
+        dr.set_thread_count(threads)
+
+
 def _blas(A: np.ndarray, B: np.ndarray, out: np.ndarray, threads: int) -> None:
     """out = A B on ``threads`` threads, the blocking independent of ``threads``."""
+    if threads > 1:
+        with _dr_workers_parked(threads):
+            _blocks(A, B, out, threads)
+    else:
+        _blocks(A, B, out, threads)
+
+
+def _blocks(A: np.ndarray, B: np.ndarray, out: np.ndarray, threads: int) -> None:
     m, k = A.shape
     if m >= 2 * ROW_BLOCK:
         edges = [*range(0, m - ROW_BLOCK // 2, ROW_BLOCK), m]  # fixed blocks: the same sums at any thread count
