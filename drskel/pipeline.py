@@ -29,6 +29,7 @@ from drskel.config import (
     write_config,
 )
 from drskel.errors import InputError
+from drskel.fields.level_sets import field_outline
 from drskel.fit.train import COLUMNS, Checkpoint, FitResult, fit_field, spec_of
 from drskel.io.atomic import atomic_write
 from drskel.io.clouds import (
@@ -44,7 +45,6 @@ from drskel.io.outlines import (
     IMAGE_EXTENSIONS,
     PIXEL_FRAME,
     Outline,
-    field_outline,
     image_outline,
     load_image,
     outline_cloud,
@@ -309,7 +309,7 @@ def write_field_skeleton(out: Path, field, skeleton: Skeleton, source: str) -> d
 
     What ``python -m drskel.skeleton`` and the batch's skeleton task write: :func:`write_skeleton`, and for a
     2D field ``skeleton.svg`` and the graph, drawn over the field's zero level set
-    (:func:`drskel.io.outlines.field_outline`; the input's outline is not stored with the field).
+    (:func:`drskel.fields.level_sets.field_outline`; the input's outline is not stored with the field).
     """
     norm = field.normalization
     summary = write_skeleton(out, skeleton, norm)

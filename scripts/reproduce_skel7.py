@@ -72,7 +72,7 @@ QUICK_FIT = dict(steps=40, batch_surface=512, batch_box=512, learning_points=200
 
 
 def ground_truth():
-    from drskel.io.skeleton_files import read_skeleton_obj
+    from drskel.skeleton.files import read_skeleton_obj
 
     return read_skeleton_obj(OBJ)
 

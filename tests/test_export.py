@@ -8,7 +8,7 @@ import pytest
 import trimesh
 
 from drskel.io import atomic, ply
-from drskel.io import skeleton_files as export
+from drskel.skeleton import files as export
 from drskel.skeleton.selection import Selection
 
 SKEL7 = Path(__file__).resolve().parent / "data" / "skel7_groundtruth.obj"  # shipped (tests/data/README.md)

@@ -114,7 +114,7 @@ def test_image_input_writes_2d_outputs_in_the_pixel_frame(tmp_path):
     import OpenEXR
     from PIL import Image
 
-    from drskel.io.skeleton_files import read_skeleton_ply
+    from drskel.skeleton.files import read_skeleton_ply
 
     ring_png(tmp_path / "ring.png", invert=True)
     result = run(["ring.png", "--invert", *QUICK_2D, "--out", "ring"], tmp_path)

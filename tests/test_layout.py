@@ -76,3 +76,17 @@ def test_the_render_scene_ships_as_package_data():
     from drskel.viz import render
 
     assert Path(str(scene)).resolve() == render.DEFAULT_SETTINGS.resolve()
+
+
+def test_the_subpackages_have_no_import_cycle():
+    # The folders are the data flow (io -> fields -> fit -> skeleton -> eval -> viz -> cli): no package imports
+    # one that imports it back. A ``__main__`` is the entry shim that hands over to drskel.cli, not a layer.
+    def package(module: str) -> str:
+        return ".".join(module.split(".")[:2])
+
+    graph: dict[str, set[str]] = {}
+    for module, targets in import_graph().items():
+        if not module.endswith("__main__"):
+            graph.setdefault(package(module), set()).update(package(t) for t in targets if package(t) != package(module))
+    cycle = find_cycle(graph)
+    assert cycle is None, "import cycle between packages: " + " -> ".join(cycle)

@@ -267,7 +267,7 @@ def test_outline_validation():
 
 def test_field_outline_traces_the_zero_level_set_with_holes_clockwise():
     from drskel.fields import analytic as sdf
-    from drskel.io.outlines import field_outline
+    from drskel.fields.level_sets import field_outline
 
     ring = field_outline(sdf.Annulus(0.5, 0.2), resolution=256)
     assert len(ring.contours) == 2

@@ -9,8 +9,8 @@ from drskel.config import SkeletonConfig
 from drskel.eval import metrics
 from drskel.fields import analytic as sdf
 from drskel.io.clouds import Normalization
-from drskel.io.skeleton_files import read_skeleton_ply
 from drskel.skeleton.extract import coverage_axis, extract_skeleton, write_skeleton
+from drskel.skeleton.files import read_skeleton_ply
 from drskel.skeleton.samples import sample_surface
 
 EXACT = dict(criterion="depth", radius="field", samples=4000, repulsion_iterations=30, delta=0.02)

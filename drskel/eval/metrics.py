@@ -4,8 +4,8 @@
   :func:`relative` and :func:`bbox_diagonal` for values relative to a shape's size;
 * :func:`sample_skeleton` turns a skeletal complex into a dense point set so that
   :func:`skeleton_distance` compares two skeletons (e.g. against a ground truth);
-* :func:`betti_numbers` of a skeleton's simplicial complex (components and
-  independent cycles, GF(2) homology);
+* :func:`betti_numbers`, :func:`graph_structure` and :func:`vertex_degrees` of a skeleton's complex (defined in
+  :mod:`drskel.skeleton.topology`, which the skeleton stage uses itself; named here with the other metrics);
 * :func:`union_of_balls_error`: how well a union of balls reconstructs a sampled surface.
 
 All distances are Euclidean, in the units of the inputs. Works in 2D and 3D.
@@ -18,11 +18,17 @@ import logging
 import math
 
 import numpy as np
-import scipy.sparse
-import scipy.sparse.csgraph
 from scipy.spatial import cKDTree
 
 from drskel.errors import InputError
+from drskel.skeleton.topology import (  # noqa: F401  (part of this module's API: the metrics of a skeleton)
+    GraphStructure,
+    betti_numbers,
+    graph_structure,
+    triangle_sides,
+    unique_edges,
+    vertex_degrees,
+)
 from drskel.validate import as_cells, as_points, as_radii
 
 log = logging.getLogger(__name__)
@@ -129,15 +135,6 @@ def relative(value: float, diagonal: float) -> float:
     return float(value) / float(diagonal)
 
 
-def _sorted_unique_edges(edges: np.ndarray) -> np.ndarray:
-    edges = np.sort(edges, axis=1)
-    return np.unique(edges[edges[:, 0] != edges[:, 1]], axis=0)
-
-
-def _triangle_sides(triangles: np.ndarray) -> np.ndarray:
-    return triangles[:, [0, 1, 1, 2, 0, 2]].reshape(-1, 2)
-
-
 def sample_skeleton(vertices, edges, triangles, spacing: float) -> np.ndarray:
     """Dense, deterministic samples of a skeletal complex (vertices, edges, triangles).
 
@@ -170,8 +167,8 @@ def sample_skeleton(vertices, edges, triangles, spacing: float) -> np.ndarray:
     dim = vertices.shape[1]
     parts = [vertices]
     n = len(vertices)
-    side_keys = np.unique(np.sort(_triangle_sides(triangles), axis=1) @ [n, 1])
-    segments = _sorted_unique_edges(edges)
+    side_keys = np.unique(np.sort(triangle_sides(triangles), axis=1) @ [n, 1])
+    segments = unique_edges(edges)
     segments = segments[~np.isin(segments @ [n, 1], side_keys)]
     if len(segments):
         a, b = vertices[segments[:, 0]], vertices[segments[:, 1]]
@@ -225,7 +222,7 @@ def skeleton_distance(a, b, spacing: float) -> SkeletonDistance:
     a, b
         Objects with ``vertices`` (n, dim), ``edges`` (e, 2) and ``triangles`` (t, 3),
         e.g. :class:`drskel.skeleton.meshing.SkeletalMesh` (a ground truth read with
-        :func:`drskel.io.skeleton_files.read_skeleton_obj` is one).
+        :func:`drskel.skeleton.files.read_skeleton_obj` is one).
     spacing : float
         Passed to :func:`sample_skeleton` for both.
 
@@ -237,58 +234,6 @@ def skeleton_distance(a, b, spacing: float) -> SkeletonDistance:
     points_b = sample_skeleton(b.vertices, b.edges, b.triangles, spacing)
     return SkeletonDistance(hausdorff=hausdorff(points_a, points_b), chamfer=chamfer(points_a, points_b),
                             spacing=float(spacing), n_samples=(len(points_a), len(points_b)))
-
-
-def _gf2_rank(columns: list[int]) -> int:
-    """Rank over GF(2) of a matrix whose columns are bit masks (Python ints)."""
-    pivots: dict[int, int] = {}
-    for column in columns:
-        while column:
-            pivot = column.bit_length() - 1
-            if pivot not in pivots:
-                pivots[pivot] = column
-                break
-            column ^= pivots[pivot]
-    return len(pivots)
-
-
-def betti_numbers(n_vertices: int, edges, triangles) -> tuple[int, int]:
-    """Betti numbers ``(b0, b1)`` of a simplicial 2-complex, over GF(2).
-
-    The complex is the closure of the input: triangle sides count as edges even when
-    ``edges`` omits them; duplicate cells count once. ``b0`` is the number of connected
-    components (isolated vertices included); ``b1 = E - rank d1 - rank d2`` with
-    ``rank d1 = V - b0`` and ``rank d2`` the GF(2) rank of the edge-triangle boundary
-    matrix, computed by column elimination on bit masks.
-
-    Parameters
-    ----------
-    n_vertices : int
-        Number of vertices V.
-    edges : array_like, shape (e, 2), int
-    triangles : array_like, shape (t, 3), int
-
-    Returns
-    -------
-    tuple[int, int]
-        ``(b0, b1)``.
-    """
-    if int(n_vertices) != n_vertices or n_vertices < 0:
-        raise InputError(f"n_vertices: expected a non-negative integer, got {n_vertices!r}")
-    n_vertices = int(n_vertices)
-    edges = as_cells(edges, 2, n_vertices, "edges")
-    triangles = np.unique(np.sort(as_cells(triangles, 3, n_vertices, "triangles"), axis=1), axis=0)
-    triangles = triangles[(triangles[:, 0] != triangles[:, 1]) & (triangles[:, 1] != triangles[:, 2])]
-    complex_edges = _sorted_unique_edges(np.vstack([edges, _triangle_sides(triangles)]))
-    adjacency = scipy.sparse.coo_matrix((np.ones(len(complex_edges)), (complex_edges[:, 0], complex_edges[:, 1])),
-                                        shape=(n_vertices, n_vertices))
-    b0 = int(scipy.sparse.csgraph.connected_components(adjacency, directed=False)[0]) if n_vertices else 0
-    keys = complex_edges[:, 0] * n_vertices + complex_edges[:, 1]
-    sides = _triangle_sides(triangles).reshape(-1, 3, 2)
-    side_index = np.searchsorted(keys, sides[..., 0] * n_vertices + sides[..., 1])
-    masks = [(1 << int(e0)) | (1 << int(e1)) | (1 << int(e2)) for e0, e1, e2 in side_index]
-    rank_d2 = _gf2_rank(masks)
-    return b0, len(complex_edges) - (n_vertices - b0) - rank_d2
 
 
 def _union_signed_distance(points: np.ndarray, centers: np.ndarray, radii: np.ndarray) -> np.ndarray:
@@ -386,101 +331,8 @@ def union_of_balls_error(centers, radii, surface_points, points_per_ball: int = 
 
 
 # ----------------------------------------------------------------------------- skeleton graphs
-# Endpoints, junctions and branches of a skeleton's 1-skeleton (a drskel skeletal mesh, a
-# reference medial axis, a pixel skeleton as a graph: see drskel.eval.medial), and the endpoints
-# and branches of a tested skeleton that a reference does not explain.
-
-
-def vertex_degrees(n_vertices: int, edges, triangles=()) -> np.ndarray:
-    """Degree of every vertex in the 1-skeleton of a complex (triangle sides included).
-
-    Parameters
-    ----------
-    n_vertices : int
-    edges : array_like, shape (e, 2), int
-    triangles : array_like, shape (t, 3), int
-
-    Returns
-    -------
-    numpy.ndarray, shape (n_vertices,), int64
-        Number of distinct neighbours of each vertex (duplicate cells count once).
-    """
-    edges = as_cells(edges, 2, n_vertices, "edges")
-    triangles = as_cells(triangles, 3, n_vertices, "triangles")
-    complex_edges = _sorted_unique_edges(np.vstack([edges, _triangle_sides(triangles)]))
-    return np.bincount(complex_edges.ravel(), minlength=n_vertices).astype(np.int64)
-
-
-@dataclasses.dataclass(frozen=True)
-class GraphStructure:
-    """Endpoints, junctions and branches of a skeleton graph.
-
-    Attributes
-    ----------
-    endpoints : numpy.ndarray, shape (k,), int64
-        Vertices of degree 0 or 1 (an isolated vertex, e.g. the axis of a round dot, is
-        one endpoint).
-    junctions : numpy.ndarray, shape (j,), int64
-        Vertices of degree 3 or more.
-    branches : tuple of numpy.ndarray
-        Each branch as its (m,) int64 vertex path: a maximal chain through degree-2
-        vertices between two endpoints or junctions (both ends included), a cycle of
-        degree-2 vertices alone (first vertex repeated at the end), or an isolated vertex.
-    """
-
-    endpoints: np.ndarray
-    junctions: np.ndarray
-    branches: tuple
-
-
-def graph_structure(n_vertices: int, edges, triangles=()) -> GraphStructure:
-    """Endpoints, junctions and branches of the 1-skeleton of a complex.
-
-    Parameters
-    ----------
-    n_vertices : int
-    edges : array_like, shape (e, 2), int
-    triangles : array_like, shape (t, 3), int
-        Their sides count as edges (a triangle of a 2D skeletal mesh is a small junction).
-
-    Returns
-    -------
-    GraphStructure
-    """
-    edges = as_cells(edges, 2, n_vertices, "edges")
-    triangles = as_cells(triangles, 3, n_vertices, "triangles")
-    complex_edges = _sorted_unique_edges(np.vstack([edges, _triangle_sides(triangles)]))
-    neighbours: list[list[int]] = [[] for _ in range(n_vertices)]
-    for a, b in complex_edges.tolist():
-        neighbours[a].append(b)
-        neighbours[b].append(a)
-    degree = np.array([len(n) for n in neighbours], dtype=np.int64)
-    is_node = degree != 2
-    walked: set[tuple[int, int]] = set()
-    branches = []
-
-    def walk(start: int, first: int) -> list[int]:
-        path, previous, current = [start, first], start, first
-        walked.add((min(start, first), max(start, first)))
-        while not is_node[current] and current != start:
-            following = next(v for v in neighbours[current] if v != previous)
-            walked.add((min(current, following), max(current, following)))
-            previous, current = current, following
-            path.append(current)
-        return path
-
-    for node in np.flatnonzero(is_node).tolist():
-        if degree[node] == 0:
-            branches.append(np.array([node], dtype=np.int64))
-        for first in neighbours[node]:
-            if (min(node, first), max(node, first)) not in walked:
-                branches.append(np.array(walk(node, first), dtype=np.int64))
-    for vertex in np.flatnonzero(~is_node).tolist():
-        first = neighbours[vertex][0]
-        if (min(vertex, first), max(vertex, first)) not in walked:
-            branches.append(np.array(walk(vertex, first), dtype=np.int64))
-    return GraphStructure(endpoints=np.flatnonzero(degree <= 1).astype(np.int64),
-                          junctions=np.flatnonzero(degree >= 3).astype(np.int64), branches=tuple(branches))
+# The endpoints and branches of a tested skeleton that a reference (a drskel skeletal mesh, a reference medial
+# axis, a pixel skeleton as a graph: see drskel.eval.medial) does not explain.
 
 
 @dataclasses.dataclass(frozen=True)

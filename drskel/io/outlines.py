@@ -9,7 +9,8 @@ image exactly. Three sources end in one:
   ink image of :func:`load_image`, sub-pixel, holes included;
 * :func:`font_outline`: a glyph's exact outline read with fontTools, Béziers flattened to
   < 0.01 px chord error, scaled into a ``size`` x ``size`` image;
-* :func:`field_outline`: the zero level set of a 2D field, by the same marching squares;
+* :func:`drskel.fields.level_sets.field_outline`: the zero level set of a 2D field, by the same
+  :func:`marching_squares`;
 * directly from arrays (``Outline(contours=...)``).
 
 :func:`rasterize` fills an outline back into an anti-aliased image and :func:`outline_cloud`
@@ -228,37 +229,11 @@ def image_outline(ink: np.ndarray, threshold: float = 0.5, smoothing: float = 1.
             "or reduce the smoothing for very thin strokes"
         )
     # y up: row r of the padded image is y = H - 1 - (r - pad).
-    contours = _marching_squares(padded[::-1], threshold)
+    contours = marching_squares(padded[::-1], threshold)
     offset = np.array([-pad, -pad], dtype=np.float64)
     contours = [contour + offset for contour in contours]
     logger.info("%s: %d contours, %d points", source, len(contours), sum(len(c) for c in contours))
     return Outline(contours=tuple(contours), source=source, image_shape=(height, width))
-
-
-def field_outline(sdf, resolution: int = 512, source: str = "<field>") -> Outline:
-    """The zero level set of a 2D field as an outline, in the field's frame.
-
-    Marching squares on ``u`` sampled at the ``(resolution + 1)^2`` nodes of a grid over the
-    field's box ``[-1, 1]^2`` (a fitted field's unit box); the shape is where ``u < 0``.
-    Contours that reach the box's sides are closed along them. Use it to draw a field whose
-    input outline is not at hand (``python -m drskel.skeleton`` on a 2D ``field.npz``).
-    """
-    from drskel.fields.analytic import evaluate
-
-    if getattr(sdf, "dim", None) != 2:
-        raise InputError(f"sdf: field_outline needs a 2D field, got a {getattr(sdf, 'dim', '?')}D one")
-    if not (isinstance(resolution, (int, np.integer)) and resolution >= 2):
-        raise InputError(f"resolution: expected an integer >= 2 (cells per side), got {resolution!r}")
-    nodes = np.linspace(-1.0, 1.0, resolution + 1)
-    x, y = np.meshgrid(nodes, nodes)  # rows are y, upwards
-    u, _ = evaluate(sdf, np.column_stack([x.ravel(), y.ravel()]))
-    # One node of "outside" all around, so that every contour closes.
-    depth = np.pad(-u.reshape(x.shape), 1, constant_values=-1.0)
-    step = 2.0 / resolution
-    contours = [(contour - 1.0) * step - 1.0 for contour in _marching_squares(depth, 0.0)]
-    if not contours:
-        raise InputError(f"{source}: the field has no zero level set in its box [-1, 1]^2 (u has one sign there)")
-    return Outline(contours=tuple(contours), source=source)
 
 
 def _checked_ink(ink, source: str) -> np.ndarray:
@@ -296,7 +271,7 @@ _SADDLE_SEGMENTS = {
 }
 
 
-def _marching_squares(grid: np.ndarray, level: float) -> list[np.ndarray]:
+def marching_squares(grid: np.ndarray, level: float) -> list[np.ndarray]:
     """Closed iso-contours of ``grid`` (rows = y up, columns = x) at ``level``, ink (> level) on the left.
 
     The grid's outer ring must be below ``level`` so that every contour closes. Returns

@@ -24,9 +24,9 @@ import scipy.sparse
 from scipy.sparse.csgraph import connected_components
 
 from drskel.errors import InputError
-from drskel.eval.metrics import graph_structure
 from drskel.skeleton.meshing import SkeletalMesh
 from drskel.skeleton.selection import coverage_matrix
+from drskel.skeleton.topology import graph_structure
 from drskel.validate import as_points, check_delta
 
 #: A triangle whose balls' covered normals n have a mean (n . t)^2 of at least this with its unit normal t is

@@ -16,15 +16,8 @@ import numpy as np
 
 from drskel.config import SkeletonConfig, default_preset, skeleton_preset
 from drskel.errors import InputError
-from drskel.eval.metrics import betti_numbers
 from drskel.io.atomic import write_json
 from drskel.io.clouds import Normalization
-from drskel.io.skeleton_files import (
-    write_curve_ply,
-    write_points_ply,
-    write_skeleton_obj,
-    write_skeleton_ply,
-)
 from drskel.skeleton.candidates import (
     Candidates,
     medial_candidates,
@@ -41,6 +34,12 @@ from drskel.skeleton.curves import (
     curve_skeleton,
     graph_counts,
 )
+from drskel.skeleton.files import (
+    write_curve_ply,
+    write_points_ply,
+    write_skeleton_obj,
+    write_skeleton_ply,
+)
 from drskel.skeleton.meshing import (
     SkeletalMesh,
     closed_skeletal_mesh,
@@ -55,6 +54,7 @@ from drskel.skeleton.samples import (
     unsupported,
 )
 from drskel.skeleton.selection import Selection, resolve_delta, select_cover
+from drskel.skeleton.topology import betti_numbers
 
 log = logging.getLogger(__name__)
 
@@ -268,7 +268,7 @@ def coverage_axis(points, normals, config: SkeletonConfig = SkeletonConfig()) ->
 def write_skeleton(out_dir: str | Path, skeleton: Skeleton, normalization: Normalization | None = None) -> dict:
     """Write skeleton.ply/.obj, candidates.ply, surface_samples.ply and skeleton.json in input coordinates.
 
-    In 3D also ``skeleton_curve.ply`` (:func:`drskel.io.skeleton_files.write_curve_ply`), its ends and
+    In 3D also ``skeleton_curve.ply`` (:func:`drskel.skeleton.files.write_curve_ply`), its ends and
     junctions (vertex indices of that file) and its branch counts in ``skeleton.json``'s ``curve``.
 
     Returns the summary written to ``skeleton.json``.

@@ -23,10 +23,10 @@ import numpy as np
 from scipy.spatial import ConvexHull, QhullError, cKDTree
 
 from drskel.errors import InputError
-from drskel.eval.metrics import betti_numbers
 from drskel.fields.analytic import evaluate
 from drskel.io.outlines import Outline, inside_outline
 from drskel.skeleton.selection import coverage_matrix, narrow_normal_spans
+from drskel.skeleton.topology import betti_numbers
 from drskel.validate import as_points, as_radii, check_delta
 
 log = logging.getLogger(__name__)
@@ -49,7 +49,7 @@ class SkeletalMesh:
     edges : numpy.ndarray, shape (e, 2), int64
         Vertex index pairs (0-based). From :func:`skeletal_mesh`: each pair sorted
         ascending, rows sorted, the sides of every triangle included; read from a file
-        (:mod:`drskel.io.skeleton_files`): as stored.
+        (:mod:`drskel.skeleton.files`): as stored.
     triangles : numpy.ndarray, shape (t, 3), int64
         Vertex index triples (0-based); sorted like ``edges`` from :func:`skeletal_mesh`.
     """

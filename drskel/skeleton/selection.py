@@ -11,7 +11,7 @@ normalised box ``[-1, 1]^dim``); ``delta`` is in the same units. Works in 2D and
 
 The array validators (:func:`~drskel.validate.as_points`, ``as_radii``, ``as_cells``) live in
 :mod:`drskel.validate`, shared with :mod:`drskel.skeleton.meshing`, :mod:`drskel.eval.metrics` and
-:mod:`drskel.io.skeleton_files`.
+:mod:`drskel.skeleton.files`.
 """
 
 from __future__ import annotations
