@@ -279,10 +279,12 @@ def test_blas_products_are_the_same_at_any_thread_count(shape):
     A = rng.standard_normal((m, k)).astype(np.float32)
     B = rng.standard_normal((k, n)).astype(np.float32)
     outs = []
+    dr_threads = dr.thread_count()
     for threads in (1, 2, 3):
         out = np.empty((m, n), np.float32)
         gemm._blas(A, B, out, threads)
         outs.append(out)
+        assert dr.thread_count() == dr_threads  # Dr.Jit's workers, stopped around the product, are back
     np.testing.assert_array_equal(outs[0], outs[1])
     np.testing.assert_array_equal(outs[0], outs[2])
     np.testing.assert_allclose(outs[0], A.astype(np.float64) @ B.astype(np.float64), rtol=1e-4, atol=1e-3 * np.sqrt(k))

@@ -82,15 +82,19 @@ def _run(tasks, threads: int) -> None:
 
 
 @contextlib.contextmanager
-def _dr_workers_parked(threads: int):
+def _dr_workers_parked():
     """Dr.Jit's LLVM worker threads stopped while the BLAS blocks run, restarted after.
 
     A worker polls for new work some 500 000 times (tens of milliseconds) after each kernel before it sleeps,
     and drskel's GEMMs follow kernels at once: on two cores the polling worker took a core from the BLAS blocks
     (and slowed a product run whole on the other core), so that a 2-thread step's products ran no faster than on
-    one thread. Stopping and restarting it costs a few
-    microseconds; the inputs are evaluated by then, so no kernel is in flight. Results do not change.
+    one thread. Stopping and restarting it costs a few microseconds; the inputs are evaluated by then, so no
+    kernel is in flight. Results do not change. Dr.Jit's thread count is global: one fit per process at a time.
     """
+    threads = dr.thread_count()
+    if threads <= 1:  # no worker: the calling thread runs the kernels
+        yield
+        return
     dr.set_thread_count(1)
     try:
         yield
@@ -100,10 +104,7 @@ def _dr_workers_parked(threads: int):
 
 def _blas(A: np.ndarray, B: np.ndarray, out: np.ndarray, threads: int) -> None:
     """out = A B on ``threads`` threads, the blocking independent of ``threads``."""
-    if threads > 1:
-        with _dr_workers_parked(threads):
-            _blocks(A, B, out, threads)
-    else:
+    with _dr_workers_parked():
         _blocks(A, B, out, threads)
 
 
