@@ -176,7 +176,7 @@ def parse_settings(items) -> dict:
 
 
 def run_case(case: str, overrides: dict, out: Path, threads: int, fit_only: str | None = None,
-             cache: Path | None = None) -> dict | None:
+             cache: Path | None = None, baseline_encode: bool = True) -> dict | None:
     from drskel.template import metrics
     from drskel.template.config import TemplateConfig, baseline_of
     from drskel.template.outputs import run_metrics, write_outputs
@@ -201,11 +201,13 @@ def run_case(case: str, overrides: dict, out: Path, threads: int, fit_only: str 
         summary["wall_seconds"] = seconds
         if shapes[0].dim == 3:
             summary["relative_pose"] = rigid_relative_pose(result, shapes)
-        if held_out is not None:
+        if held_out is not None and (baseline_encode or name == "killing"):
             tic = time.perf_counter()
             code = result.encode(held_out)
             summary["held_out_iou"] = metrics.reconstruction_iou(result, code, held_out, iou_resolution(held_out))
             summary["encode_seconds"] = time.perf_counter() - tic
+            print(f"{case} {name}: held-out IoU {summary['held_out_iou']:.4f} ({summary['encode_seconds']:.0f} s)",
+                  flush=True)
         record["runs"][name] = summary
         runs[name] = result
         print(f"{case} {name}: {json.dumps(summary, default=float)[:400]}", flush=True)
@@ -241,6 +243,94 @@ def encode_again(case: str, out: Path, threads: int, settings: dict | None = Non
         summary["encode"] = {k: v for k, v in dataclasses.asdict(result.config).items() if k.startswith("encode")}
         print(f"{case} {name}: held-out IoU {summary['held_out_iou']:.4f} ({summary['encode_seconds']:.0f} s)")
     (out / f"{case}.json").write_text(json.dumps(record, indent=2, default=float))
+
+
+def parity_inside(vertices: np.ndarray, faces: np.ndarray, resolution: int) -> np.ndarray:
+    """The exact inside of a closed triangle mesh at the cell centres of a resolution^3 grid of [-1, 1]^3 (ordered
+    as :func:`drskel.template.result.grid_points`): the parity of the mesh's crossings of each cell centre's
+    (x, y) column below it."""
+    axis = (np.arange(resolution) + 0.5) / resolution * 2.0 - 1.0
+    columns, heights = [], []
+    for a, b, c in vertices[faces]:
+        low, high = np.minimum(np.minimum(a, b), c), np.maximum(np.maximum(a, b), c)
+        ix = np.nonzero((axis >= low[0]) & (axis <= high[0]))[0]
+        iy = np.nonzero((axis >= low[1]) & (axis <= high[1]))[0]
+        d, e = b - a, c - a
+        den = d[0] * e[1] - d[1] * e[0]
+        if not len(ix) or not len(iy) or den == 0:
+            continue
+        X, Y = np.meshgrid(axis[ix] - a[0], axis[iy] - a[1])
+        u, v = (X * e[1] - Y * e[0]) / den, (d[0] * Y - d[1] * X) / den
+        hit = (u >= 0) & (v >= 0) & (u + v <= 1)
+        columns.append((iy[:, None] * resolution + ix[None, :])[hit])
+        heights.append((a[2] + u * d[2] + v * e[2])[hit])
+    # one sorted key per crossing: its column, plus its height mapped into [0, 1)
+    scale = 1.0 / (2.0 + 1e-9)
+    keys = np.sort(np.concatenate(columns) + (np.clip(np.concatenate(heights), -1, 1) + 1.0) * scale)
+    column = np.arange(resolution * resolution)[None, :]
+    below = np.searchsorted(keys, column + (axis[:, None] + 1.0) * scale) - np.searchsorted(keys, column)
+    return (below % 2 == 1).reshape(-1)
+
+
+def upsampled(mask: np.ndarray, resolution: int, factor: int) -> np.ndarray:
+    """A resolution^3 cell mask as the mask of the (factor resolution)^3 grid (each cell's label on its
+    factor^3 sub-cells)."""
+    cube = mask.reshape(resolution, resolution, resolution)
+    for axis in range(3):
+        cube = np.repeat(cube, factor, axis=axis)
+    return cube.reshape(-1)
+
+
+def label_floor(case: str, out: Path, resolutions=(64, 128, 256)) -> dict:
+    """What the 3D IoU metric can tell (``--label-floor``, no fit): for each pose of ``case``, on grids of
+    ``resolutions``:
+
+    * ``sampled_vs_exact``: the labels the fit and the metric use (the nearest of the mesh samples, signed by its
+      normal) against the mesh's exact inside (ray parity): the labels' own noise;
+    * ``voxels_vs_finest``: the exact inside at each resolution, each cell labelled by its centre, against the
+      exact inside at the finest resolution: how much of the shape a grid of that cell resolves;
+    * ``offset_<e>``: the labels against the same labels of the shape grown (+e) or shrunk (-e) by e (unit-box
+      lengths), on each grid: the IoU of a field whose boundary is off by e everywhere.
+    """
+    import trimesh
+
+    from drskel.template.config import TemplateConfig
+    from drskel.template.result import grid_points
+    from drskel.template.shapes import load_shapes
+
+    config = TemplateConfig(**CASES[case])
+    shapes = case_shapes(case, config)
+    _, norm = load_shapes([str(MESH)], extent=0.3, samples=config.samples, seed=config.seed)
+    mesh = trimesh.load(MESH, force="mesh", process=False)
+    base = norm.to_unit(np.asarray(mesh.vertices, np.float64))
+    faces = np.asarray(mesh.faces)
+    finest = max(resolutions)
+    record = {"case": case, "resolutions": list(resolutions), "poses": []}
+    for shape in shapes[:2]:
+        _, R, offset = shape.pose
+        vertices = base @ np.asarray(R).T + np.asarray(offset)
+        exact = {r: parity_inside(vertices, faces, r) for r in resolutions}
+        pose = {"name": shape.name, "volume": float(exact[finest].mean() * 8.0), "sampled_vs_exact": {},
+                "voxels_vs_finest": {}, "offsets": {}}
+        for r in resolutions:
+            tic = time.perf_counter()
+            distance = shape.signed_distance(grid_points(3, r))
+            pose["sampled_vs_exact"][r] = metrics_iou(distance < 0, exact[r])
+            pose["voxels_vs_finest"][r] = metrics_iou(upsampled(exact[r], r, finest // r), exact[finest])
+            pose["offsets"][r] = {f"{e:+.4f}": metrics_iou(distance < 0, distance < e)
+                                  for e in (-0.01, -0.005, 0.005, 0.01)}
+            print(f"{shape.name} {r}^3: sampled vs exact {pose['sampled_vs_exact'][r]:.4f}, voxels vs {finest}^3 "
+                  f"{pose['voxels_vs_finest'][r]:.4f}, offsets {pose['offsets'][r]} "
+                  f"({time.perf_counter() - tic:.0f} s)", flush=True)
+        record["poses"].append(pose)
+    (out / f"{case}_label_floor.json").write_text(json.dumps(record, indent=2, default=float))
+    return record
+
+
+def metrics_iou(a, b) -> float:
+    from drskel.template.metrics import iou
+
+    return iou(a, b)
 
 
 def check(label: str, value, target: str, met: bool) -> str:
@@ -323,8 +413,19 @@ def main(argv=None) -> int:
     parser.add_argument("--encode-only", action="store_true",
                         help="encode the held-out pose of the --case (default squares8) again with the saved networks "
                         "(no fit)")
+    parser.add_argument("--no-baseline-encode", action="store_true",
+                        help="encode the held-out pose with the regularised run's networks only (the baseline's "
+                        "encoding is a reference, not a target)")
+    parser.add_argument("--label-floor", action="store_true",
+                        help="no fit: measure what the 3D IoU metric can tell for the --case (default spot2): the "
+                        "labels against the mesh's exact inside, each grid's voxels against the finest, and the IoU "
+                        "of a boundary off by 0.005 or 0.01, on 64^3, 128^3 and 256^3 (OUT/CASE_label_floor.json)")
     args = parser.parse_args(argv)
     args.out.mkdir(parents=True, exist_ok=True)
+    if args.label_floor:
+        for case in args.case or ["spot2"]:
+            label_floor(case, args.out)
+        return 0
     overrides = {**({} if args.steps is None else {"steps": args.steps}), **parse_settings(args.set)}
     if args.encode_only:
         for case in args.case or ["squares8"]:
@@ -332,7 +433,7 @@ def main(argv=None) -> int:
                          args.fit_only)
         args.report = True
     for case in [] if args.encode_only else (args.case or ([] if args.report else sorted(CASES))):
-        run_case(case, overrides, args.out, args.threads, args.fit_only, args.cache)
+        run_case(case, overrides, args.out, args.threads, args.fit_only, args.cache, not args.no_baseline_encode)
     if args.fit_only and not args.encode_only:
         return 0
     text = report(args.out)
