@@ -2,6 +2,7 @@
 every loss term through the unrolled RK4 (networks and codes), exact flows of affine and rigid velocity
 fields, a short run of the squares demo through the command line, and bad inputs."""
 
+import dataclasses
 import json
 
 import numpy as np
@@ -287,6 +288,16 @@ def test_fit_is_seeded_and_encode_optimises_a_code_alone():
     for name in ("template", "velocity", "codes"):
         assert np.array_equal(first.params[name], second.params[name])
     code = first.encode(square(0.1, 0.0, 10.0))
+    assert code.shape == (2,) and np.all(np.isfinite(code))
+    from drskel.template.objective import drawn_codes
+
+    codes = np.array([[0.0, 1.0], [2.0, 1.0], [1.0, 4.0]])
+    drawn = drawn_codes(codes, 4000, 7)
+    assert np.array_equal(drawn, drawn_codes(codes, 4000, 7)) and drawn_codes(codes, 0, 7).shape == (0, 2)
+    assert drawn.mean(axis=0) == pytest.approx(codes.mean(axis=0), abs=0.1)
+    assert np.cov(drawn.T) == pytest.approx(np.cov(codes.T), abs=0.2)
+    more = dataclasses.replace(first, config=dataclasses.replace(config, encode_candidates=6, encode_starts=2))
+    code = more.encode(square(0.1, 0.0, 10.0))
     assert code.shape == (2,) and np.all(np.isfinite(code))
     # the networks were not touched
     assert np.array_equal(first.params["velocity"], second.params["velocity"])

@@ -69,6 +69,10 @@ class TemplateConfig:
     encode_starts: int = option(
         8, "starts of encode(): the training codes' mean and the training codes of lowest loss on the shape; the "
         "code of lowest loss wins (why several: docs/template.md)")
+    encode_candidates: int = option(
+        0, "encode(): this many more candidate starts, drawn from a normal of the training codes' mean and "
+        "covariance (seeded) and ranked with the training codes by their loss on the shape (0: the training codes "
+        "only)")
     # --- data
     extent: float = option(0.7, "file inputs: the shapes' joint bounding box is scaled so its largest half-side is this")
     samples: int = option(20_000, "points sampled on a mesh or an outline (the signed distance of file inputs)")
@@ -81,6 +85,9 @@ class TemplateConfig:
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or value < 1:
                 raise InputError(f"{name}: expected a positive integer, got {value!r}")
+        if isinstance(self.encode_candidates, bool) or not isinstance(self.encode_candidates, int) \
+                or self.encode_candidates < 0:
+            raise InputError(f"encode_candidates: expected an integer >= 0, got {self.encode_candidates!r}")
         if self.pool < self.points:
             raise InputError(f"pool: expected at least points ({self.points}) labelled points, got {self.pool}")
         for name in ("template_beta", "velocity_beta", "sharpness", "sdf_clamp", "lr", "lr_final", "lr_codes",

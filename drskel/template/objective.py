@@ -133,9 +133,9 @@ def encode_code(model: TemplateModel, config: TemplateConfig, params: dict[str, 
     """Optimise one latent code for ``shape`` with both networks frozen (the reconstruction term and the
     code prior); returns the code (code_dim,) and the history of the chosen start.
 
-    Without ``start``, the optimisation runs from ``encode_starts`` codes (the mean of the training codes and
-    the training codes of lowest reconstruction loss on the shape) and keeps the code of lowest loss on a fixed
-    batch: the code-only problem has local minima (on the 8 poses' held-out square, IoU 0.72 to 0.97 by start).
+    Without ``start``, the optimisation runs from ``encode_starts`` codes (the mean of the training codes and,
+    of the training codes and ``encode_candidates`` codes drawn near them, those of lowest reconstruction loss on
+    the shape) and keeps the code of lowest loss on a fixed batch: the code-only problem has local minima.
     """
     if shape.dim != model.dim:
         raise InputError(f"{shape.name}: the template is {model.dim}D, the shape {shape.dim}D")
@@ -159,11 +159,21 @@ def encode_code(model: TemplateModel, config: TemplateConfig, params: dict[str, 
     if start is not None:
         return optimise(np.asarray(start, np.float64))
     codes = params["codes"].reshape(-1, model.code_dim)
-    ranked = codes[np.argsort(code_losses(model, config, frozen, codes, pools), kind="stable")]
+    candidates = np.concatenate([codes, drawn_codes(codes, config.encode_candidates, config.seed + 6)])
+    ranked = candidates[np.argsort(code_losses(model, config, frozen, candidates, pools), kind="stable")]
     starts = [codes.mean(axis=0), *ranked][:config.encode_starts]
     found = [optimise(np.array(code, np.float64)) for code in starts]
     final = code_losses(model, config, frozen, np.array([code for code, _ in found]), pools)
     return found[int(np.argmin(final))]
+
+
+def drawn_codes(codes: np.ndarray, count: int, seed: int) -> np.ndarray:
+    """``count`` codes from the normal of the rows of ``codes``' mean and covariance (zero covariance with one
+    row): more starts for :func:`encode_code` near the training codes."""
+    if count == 0:
+        return np.zeros((0, codes.shape[1]))
+    covariance = np.cov(codes.T) if len(codes) > 1 else np.zeros((codes.shape[1],) * 2)
+    return np.random.default_rng(seed).multivariate_normal(codes.mean(axis=0), np.atleast_2d(covariance), count)
 
 
 def code_losses(model: TemplateModel, config: TemplateConfig, frozen: dict, codes: np.ndarray, pools: Pools) -> list:
