@@ -9,9 +9,10 @@ Cases (the test case of Dummer, Strisciuglio & Brune, GeoMedIA 2022):
 
 Settings: TemplateConfig's defaults (800 Adam steps, 1024 points per shape and step, lr 3e-3 -> 1e-4) with 4 RK4
 steps (a rigid flow of these sizes is integrated to ~1e-6 by 4 steps); ``squares8`` 512 points per shape and 1600
-steps (800 left its IoUs at 0.963-0.973, still improving) and the Killing weight from 1 to 3 by a cosine
-(``w_killing_final``; constant 1 missed the energy ratio, constant 3 and 3 -> 1 the rotation or the ratio:
-docs/template.md). Each case is fitted twice, with the configured Killing weight and with ``w_killing = 0``
+steps (800 left its IoUs at 0.963-0.973, still improving) and the Killing weight from 2.5 to 3 by a cosine
+(``w_killing_final``; constant 1 missed the energy ratio, constant 3 and 3 -> 1 the rotation or the ratio, 1 -> 3
+and 2 -> 3 the held-out encoding: docs/template.md), the held-out pose encoded from the 8 best of the training
+codes and 64 codes drawn near them (``encode_candidates``). Each case is fitted twice, with the configured Killing weight and with ``w_killing = 0``
 (fits are cached in ``OUT/fits`` or ``--cache`` by their settings and shapes), and measured by
 :func:`drskel.template.outputs.run_metrics` (IoUs on the cell centres of a 256^2 grid of the box). Targets:
 
@@ -57,7 +58,7 @@ from drskel.runtime import backend  # noqa: E402
 #: The settings of each case on top of TemplateConfig's defaults.
 CASES = {
     "squares": dict(ode_steps=4),
-    "squares8": dict(points=512, ode_steps=4, steps=1600, w_killing=1.0, w_killing_final=3.0),
+    "squares8": dict(points=512, ode_steps=4, steps=1600, w_killing=2.5, w_killing_final=3.0, encode_candidates=64),
     "spot2": dict(ode_steps=4, steps=1600, sharpness_initial=10.0, dilation=0.15, coarse_ramp=0.4, w_killing=0.1,
                   w_killing_final=3.0),
     "spot8": dict(points=512, ode_steps=4, steps=1600, sharpness_initial=10.0, dilation=0.15, coarse_ramp=0.4,
@@ -126,10 +127,12 @@ def cpu_model() -> str:
 
 def fit_key(config, shapes) -> str:
     """What identifies a fit: the settings that differ from TemplateConfig's defaults (so that a new option
-    with a default keeps the older fits' keys), the shapes and their poses."""
+    with a default keeps the older fits' keys) but those of encode() (which the fit does not read), the shapes and
+    their poses."""
     from drskel.template.config import TemplateConfig
 
-    changed = {k: v for k, v in dataclasses.asdict(config).items() if v != getattr(TemplateConfig, k)}
+    changed = {k: v for k, v in dataclasses.asdict(config).items()
+               if v != getattr(TemplateConfig, k) and not k.startswith("encode")}
     return json.dumps([changed, [(s.name, s.pose) for s in shapes]], default=float, sort_keys=True)
 
 
@@ -146,7 +149,10 @@ def cached_fit(shapes, config, folder: Path):
     path = folder / f"{hashlib.sha1(fit_key(config, shapes).encode()).hexdigest()[:16]}.npz"
     if path.exists():
         print(f"cached fit {path}", flush=True)
-        return load_template(path), json.loads(path.with_suffix(".json").read_text())["wall_seconds"]
+        result = load_template(path)
+        encoding = {k: v for k, v in dataclasses.asdict(config).items() if k.startswith("encode")}
+        result = dataclasses.replace(result, config=dataclasses.replace(result.config, **encoding))
+        return result, json.loads(path.with_suffix(".json").read_text())["wall_seconds"]
     tic = time.perf_counter()
     result = fit_template(shapes, config, callback=Progress(config.steps))
     seconds = time.perf_counter() - tic
