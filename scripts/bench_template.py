@@ -35,7 +35,9 @@ codes and 64 codes drawn near them (``encode_candidates``). Each case is fitted 
   learned and 1 held out, with spot2's coarse-to-fine settings (not run: about 3.5 times spot2's cost).
 
 Run each case in its own process (``--case squares``, ``--case squares8``; JSON in ``--out``), then
-``--report`` prints the table of every JSON found there against its target.
+``--report`` prints the table of every JSON found there against its target. ``--label-floor`` (no fit) measures
+what the 3D IoU metric can tell: the labels against the mesh's exact inside, and how a boundary error shows on
+each grid.
 """
 
 from __future__ import annotations
