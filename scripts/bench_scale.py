@@ -235,6 +235,7 @@ def plot(path: Path, rows: list[dict], slopes: dict) -> None:
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    import matplotlib.ticker
 
     sweeps = list(dict.fromkeys(r["sweep"] for r in rows))
     figure, axes = plt.subplots(1, len(sweeps), figsize=(6 * len(sweeps), 4.5), squeeze=False)
@@ -244,6 +245,10 @@ def plot(path: Path, rows: list[dict], slopes: dict) -> None:
                 continue
             mine = [(r["size"], r["seconds"]) for r in rows if (r["sweep"], r["stage"]) == (sweep, stage)]
             axis.loglog(*zip(*mine), "o-", label=f"{stage} ({slope:.2f})")
+        # The measured sizes as the only x labels (log axes' minor labels ran into each other).
+        sizes = sorted({r["size"] for r in rows if r["sweep"] == sweep})
+        axis.set_xticks(sizes, [f"{size:,}" for size in sizes], fontsize=8)
+        axis.xaxis.set_minor_formatter(matplotlib.ticker.NullFormatter())
         axis.set_xlabel("surface samples" if sweep == "samples" else "input points")
         axis.set_ylabel("seconds")
         axis.set_title(f"{sweep}: time per stage (exponent)")

@@ -303,6 +303,7 @@ def label_floor(case: str, out: Path, resolutions=(64, 128, 256)) -> dict:
     import trimesh
 
     from drskel.template.config import TemplateConfig
+    from drskel.template.metrics import iou
     from drskel.template.result import grid_points
     from drskel.template.shapes import load_shapes
 
@@ -323,9 +324,9 @@ def label_floor(case: str, out: Path, resolutions=(64, 128, 256)) -> dict:
         for r in resolutions:
             tic = time.perf_counter()
             distance = shape.signed_distance(grid_points(3, r))
-            pose["sampled_vs_exact"][r] = metrics_iou(distance < 0, exact[r])
-            pose["voxels_vs_finest"][r] = metrics_iou(upsampled(exact[r], r, finest // r), exact[finest])
-            pose["offsets"][r] = {f"{e:+.4f}": metrics_iou(distance < 0, distance < e)
+            pose["sampled_vs_exact"][r] = iou(distance < 0, exact[r])
+            pose["voxels_vs_finest"][r] = iou(upsampled(exact[r], r, finest // r), exact[finest])
+            pose["offsets"][r] = {f"{e:+.4f}": iou(distance < 0, distance < e)
                                   for e in (-0.01, -0.005, 0.005, 0.01)}
             print(f"{shape.name} {r}^3: sampled vs exact {pose['sampled_vs_exact'][r]:.4f}, voxels vs {finest}^3 "
                   f"{pose['voxels_vs_finest'][r]:.4f}, offsets {pose['offsets'][r]} "
@@ -333,12 +334,6 @@ def label_floor(case: str, out: Path, resolutions=(64, 128, 256)) -> dict:
         record["poses"].append(pose)
     (out / f"{case}_label_floor.json").write_text(json.dumps(record, indent=2, default=float))
     return record
-
-
-def metrics_iou(a, b) -> float:
-    from drskel.template.metrics import iou
-
-    return iou(a, b)
 
 
 def check(label: str, value, target: str, met: bool) -> str:

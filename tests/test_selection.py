@@ -385,3 +385,20 @@ def test_samples_added_as_needed_give_the_optimum(monkeypatch, all_samples):
     rings = ring_coverage((20, 31))
     result = selection.solve_cover(rings, threads=1)
     assert result.objective == result.bound == 7 + 11 and result.components == 2
+
+
+@pytest.mark.parametrize("span_block", [1, 7, 64])
+def test_narrow_normal_spans_in_runs_of_balls_match_all_pairs(span_block, monkeypatch):
+    # Runs of a few entries, so that they split the balls every way, with empty balls first and in between.
+    rng = np.random.default_rng(2)
+    normals = 0.3 * rng.normal(size=(300, 3)) + [2.0, 0.0, 0.0]
+    normals /= np.linalg.norm(normals, axis=1, keepdims=True)
+    dense = rng.uniform(size=(300, 40)) < 0.2
+    dense[:, :3] = dense[:, 17] = False
+    monkeypatch.setattr(selection, "SPAN_BLOCK", span_block)
+    for angle in (40.0, 60.0):
+        expected = np.array([column.any() and (normals[column] @ normals[column].T).min() >= np.cos(np.radians(angle))
+                             for column in dense.T])
+        assert 0 < expected.sum() < len(expected)
+        np.testing.assert_array_equal(selection.narrow_normal_spans(scipy.sparse.csr_matrix(dense), normals, angle),
+                                      expected)

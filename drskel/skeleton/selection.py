@@ -196,14 +196,15 @@ def narrow_normal_spans(coverage, normals, angle: float) -> np.ndarray:
     starts, rows = coverage.indptr, coverage.indices
     undecided = np.zeros(coverage.shape[1], dtype=bool)
     # Balls in runs of about SPAN_BLOCK covered entries: the sweeps' temporaries stay in cache.
-    edges = np.searchsorted(starts, np.arange(0, starts[-1], SPAN_BLOCK), side="right") - 1
-    edges = np.unique(np.concatenate([edges, [coverage.shape[1]]]))
+    # Each run ends at the ball holding the next multiple of SPAN_BLOCK (np.unique drops the repeats).
+    edges = np.searchsorted(starts, np.arange(SPAN_BLOCK, starts[-1], SPAN_BLOCK), side="right") - 1
+    edges = np.unique(np.concatenate([[0], edges, [coverage.shape[1]]]))
     for first, last in zip(edges[:-1], edges[1:]):
         block = slice(starts[first], starts[last])
         undecided[first:last] = _wide_pair_missed(rows[block], np.diff(starts[first:last + 1]), normals, least_cosine)
     narrow = np.zeros(coverage.shape[1], dtype=bool)
     for ball in np.flatnonzero(undecided):
-        narrow[ball] = _within_angle(normals[rows[starts[ball]:starts[ball + 1]]], math.radians(angle), least_cosine)
+        narrow[ball] = _within_angle(normals[rows[starts[ball]:starts[ball + 1]]], math.radians(angle))
     return narrow
 
 
@@ -236,24 +237,25 @@ def _wide_pair_missed(rows: np.ndarray, counts: np.ndarray, normals: np.ndarray,
     return undecided
 
 
-def _within_angle(covered: np.ndarray, angle: float, least_cosine: float) -> bool:
+def _within_angle(covered: np.ndarray, angle: float) -> bool:
     """Whether every two of the unit vectors ``covered`` (m, dim) make an angle below ``angle`` (radians), i.e.
-    their least pairwise cosine is ``>= least_cosine``: the all-pairs answer, in O(m) pairs where it can.
+    their least pairwise cosine is ``>= cos(angle)``: the all-pairs answer, in O(m) pairs where it can.
 
     Angles on the sphere obey the triangle inequality: with ``alpha_i`` the angle of vector i from their mean
     direction, ``angle(i, j) <= alpha_i + alpha_j``. So a pair at ``angle`` or more has a vector at
-    ``angle / 2`` or more from the mean, and only those (``far``) need testing against all; none far: narrow. The
+    ``angle / 2`` or more from the mean, and only those (``far``) need testing against all; none: narrow. The
     margin keeps the rounding of the cosines from deciding otherwise than the all-pairs products would.
     """
     mean = covered.sum(axis=0)
     length = np.linalg.norm(mean)
     if length > 0:
         from_mean = np.arccos(np.clip(covered @ (mean / length), -1.0, 1.0))
-        covered_far = covered[from_mean >= angle / 2 - 1e-6]
+        far = covered[from_mean >= angle / 2 - 1e-6]
     else:
-        covered_far = covered
+        far = covered
+    least_cosine = math.cos(angle)
     return all((block @ covered.T).min() >= least_cosine
-               for block in np.array_split(covered_far, max(1, len(covered_far) // 1024)) if len(block))
+               for block in np.array_split(far, max(1, len(far) // 1024)) if len(block))
 
 
 def _as_coverage(coverage, layout=scipy.sparse.csr_matrix):
