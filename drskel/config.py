@@ -149,6 +149,11 @@ class SkeletonConfig:
         "extend each end of the skeleton to the farthest candidate ahead of it within its dilated ball: the "
         "minimal cover stops a tube's skeleton up to delta short of the end of its medial axis",
     )
+    extend_sheets: bool = option(
+        False,
+        "3D: extend each sheet's border by a collar of triangles to the farthest candidates beyond it within its "
+        "dilated balls, as extend_ends does for the ends of tubes",
+    )
     center_junctions: bool = option(
         False,
         "move each junction ball (degree >= 3) to where the axes of its branches meet (least squares, within "

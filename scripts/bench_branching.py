@@ -288,6 +288,7 @@ METHODS = (
     Method("collapse+extend", dict(collapse_tubes=0.75, extend_ends=True)),
     Method("collapse+centre", dict(collapse_tubes=0.75, center_junctions=True)),
     Method("final", FINAL),
+    Method("final+sheets", dict(FINAL, extend_sheets=True)),
     Method("Coverage Axis", None),
 )
 

@@ -12,7 +12,12 @@ from drskel.config import SkeletonConfig
 from drskel.eval import metrics
 from drskel.fields import analytic as sdf
 from drskel.io.ply import read_ply
-from drskel.skeleton.cleanup import center_junctions, extend_ends, prune_ligatures
+from drskel.skeleton.cleanup import (
+    center_junctions,
+    extend_ends,
+    extend_sheets,
+    prune_ligatures,
+)
 from drskel.skeleton.curves import (
     collapse_tubes,
     curve_skeleton,
@@ -208,6 +213,70 @@ def test_extension_reaches_the_tip_along_the_candidates():
     assert metrics.betti_numbers(11, extended.edges, extended.triangles) == (1, 0)
 
 
+
+def square_sheet(half=0.4, count=5):
+    """A flat sheet of count x count balls on [-half, half]^2 (z = 0), two triangles per cell, sides included."""
+    axis = np.linspace(-half, half, count)
+    vertices = np.array([[x, y, 0.0] for y in axis for x in axis])
+    triangles = []
+    for j in range(count - 1):
+        for i in range(count - 1):
+            v = j * count + i
+            triangles += [(v, v + 1, v + count + 1), (v, v + count + 1, v + count)]
+    triangles = np.sort(np.array(triangles), axis=1)
+    edges = np.unique(np.sort(triangles[:, [0, 1, 1, 2, 0, 2]].reshape(-1, 2), axis=1), axis=0)
+    return SkeletalMesh(vertices, np.full(len(vertices), 0.1), edges, triangles)
+
+
+def slab_faces(half=0.5, thickness=0.1, count=60):
+    """Samples on the two faces of a slab (normals +-z): what a sheet's balls cover."""
+    axis = np.linspace(-half, half, count)
+    face = np.array([[x, y] for x in axis for y in axis])
+    points = np.vstack([np.column_stack([face, np.full(len(face), z)]) for z in (thickness, -thickness)])
+    normals = np.repeat([[0.0, 0.0, 1.0], [0.0, 0.0, -1.0]], len(face), axis=0)
+    return points, normals
+
+
+def test_sheet_border_grows_a_collar_to_the_candidates():
+    sheet = square_sheet()
+    samples, normals = slab_faces()
+    grid = np.linspace(-0.5, 0.5, 41)
+    flat = np.array([[x, y, 0.0] for x in grid for y in grid])
+    above = flat + [0.0, 0.0, 0.15]  # off the plane: never chosen
+    candidates = np.vstack([flat, above])
+    grown, added = extend_sheets(sheet, candidates, np.full(len(candidates), 0.1), samples, normals, 0.1, 0.75)
+    assert added == 16  # every border vertex of the 5 x 5 grid
+    new = grown.vertices[25:]
+    np.testing.assert_allclose(new[:, 2], 0.0)
+    assert np.all(np.abs(new[:, :2]).max(axis=1) > 0.4 + 0.025)  # each moved out, at least EXTENSION_MIN delta
+    border = sheet.vertices[np.abs(sheet.vertices[:, :2]).max(axis=1) == 0.4]
+    assert np.linalg.norm(new[:, None] - border[None], axis=2).min(axis=1).max() <= 0.2 + 1e-12  # within r + delta
+    assert len(grown.triangles) == len(sheet.triangles) + 2 * 16
+    for k, triangle in enumerate(grown.triangles[len(sheet.triangles):]):
+        assert len(set(triangle.tolist())) == 3, k
+    sides = np.sort(grown.triangles[:, [0, 1, 1, 2, 0, 2]].reshape(-1, 2), axis=1)
+    assert {tuple(e) for e in sides.tolist()} <= {tuple(e) for e in grown.edges.tolist()}
+    assert metrics.betti_numbers(len(grown.vertices), grown.edges, grown.triangles) == (1, 0)
+    # Candidates inside the border only: nothing to extend to.
+    inner = flat[np.abs(flat[:, :2]).max(axis=1) <= 0.4]
+    assert extend_sheets(sheet, inner, np.full(len(inner), 0.1), samples, normals, 0.1, 0.75)[1] == 0
+    # A rim that the curve skeleton would call a tube (covered normals in the sheet's plane): no collar there.
+    rim = np.tile([[1.0, 0.0, 0.0]], (len(samples), 1))
+    assert extend_sheets(sheet, candidates, np.full(len(candidates), 0.1), samples, rim, 0.1, 0.75)[1] == 0
+
+
+def test_sheet_corner_with_a_tube_is_the_tubes_end():
+    sheet = square_sheet()
+    tube = np.array([[0.7, 0.7, 0.0]])
+    mesh = SkeletalMesh(np.vstack([sheet.vertices, tube]), np.full(26, 0.1),
+                        np.vstack([sheet.edges, [[24, 25]]]), sheet.triangles)
+    grid = np.linspace(-0.5, 0.5, 41)
+    flat = np.array([[x, y, 0.0] for x in grid for y in grid])
+    samples, normals = slab_faces()
+    grown, added = extend_sheets(mesh, flat, np.full(len(flat), 0.1), samples, normals, 0.1, 0.75)
+    assert added == 15  # the corner (0.4, 0.4) where the tube leaves is not moved
+    assert not np.any(np.all(np.isclose(grown.vertices[26:], [0.5, 0.5, 0.0]), axis=1))
+
 def test_junction_moves_to_where_the_branches_meet():
     # A T (junction at the origin) whose cover put the junction ball 0.06 down the stem.
     arms = [np.linspace([0.0, 0, 0], [0.6, 0, 0], 4)[1:], np.linspace([0.0, 0, 0], [-0.6, 0, 0], 4)[1:],
@@ -225,6 +294,38 @@ def test_junction_moves_to_where_the_branches_meet():
     small = SkeletalMesh(vertices, np.full(10, 0.01), np.array(edges), np.zeros((0, 3), int))
     assert center_junctions(small, candidates, np.array([0.15, 0.12]))[1] == 0
 
+
+
+def split_x(offset):
+    """An X (arms +-x, +-y from the origin) covered by two junction balls at (+-offset, 0, 0), joined by an edge:
+    ball 0 holds the arms +x and +y, ball 1 the arms -x and -y."""
+    arms = [np.linspace([0.0, 0, 0], end, 4)[1:] for end in ([0.6, 0, 0], [0, 0.6, 0], [-0.6, 0, 0], [0, -0.6, 0])]
+    vertices = np.vstack([[[offset, 0.0, 0.0], [-offset, 0.0, 0.0]]] + arms)
+    edges = [(0, 1)]
+    for k, start in enumerate((0, 0, 1, 1)):
+        first = 2 + 3 * k
+        edges += [(start, first), (first, first + 1), (first + 1, first + 2)]
+    return SkeletalMesh(vertices, np.full(len(vertices), 0.12), np.sort(np.array(edges), axis=1), np.zeros((0, 3), int))
+
+
+def test_a_junction_split_in_two_is_merged_where_its_arms_meet():
+    mesh = split_x(0.05)
+    merged, count = center_junctions(mesh, np.zeros((1, 3)), np.array([0.13]))
+    assert count == 1 and len(merged.vertices) == len(mesh.vertices) - 1
+    np.testing.assert_allclose(merged.vertices[0], 0.0, atol=1e-9)
+    assert np.bincount(merged.edges.ravel())[0] == 4 and merged.radii[0] == 0.13
+    assert metrics.betti_numbers(len(merged.vertices), merged.edges, merged.triangles) == (1, 0)
+    assert graph_counts(merged) == {"branches": 4, "junctions": 1, "ends": 4, "sheets": 0}
+
+
+def test_two_real_junctions_a_tube_apart_stay_apart():
+    # An H: the arms of each junction run along y, so their lines meet at no common point.
+    vertices = np.array([[0.15, 0, 0], [-0.15, 0, 0], [0.15, 0.3, 0], [0.15, -0.3, 0], [-0.15, 0.3, 0],
+                         [-0.15, -0.3, 0]], float)
+    edges = np.array([(0, 1), (0, 2), (0, 3), (1, 4), (1, 5)])
+    mesh = SkeletalMesh(vertices, np.full(6, 0.2), np.sort(edges, axis=1), np.zeros((0, 3), int))
+    kept, _ = center_junctions(mesh, vertices, np.full(6, 0.2))
+    assert len(kept.vertices) == 6 and graph_counts(kept)["junctions"] == 2
 
 # ------------------------------------------------------------------------------------------ the benchmark
 

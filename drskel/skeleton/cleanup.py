@@ -14,8 +14,10 @@ from __future__ import annotations
 import numpy as np
 
 from drskel.errors import InputError
+from drskel.skeleton.curves import SHEET_GROWTH, triangle_flatness
 from drskel.skeleton.meshing import SkeletalMesh, prune_ends
 from drskel.skeleton.selection import coverage_matrix
+from drskel.skeleton.topology import triangle_sides, unique_edges
 from drskel.validate import as_points, check_delta
 
 
@@ -141,6 +143,144 @@ def extend_ends(mesh: SkeletalMesh, points, radii, delta: float) -> tuple[Skelet
                         edges=np.sort(np.asarray(edges, dtype=np.int64), axis=1), triangles=mesh.triangles), added
 
 
+
+#: A sheet's border vertex is extended only towards candidates within this slope of the sheet's plane (the
+#: offset's height over the plane at most this fraction of its run along the outward direction).
+SHEET_SLOPE = 0.5
+
+
+def extend_sheets(mesh: SkeletalMesh, points, radii, samples, normals, delta: float,
+                  flatness: float) -> tuple[SkeletalMesh, int]:
+    """Extend the border of each sheet to the candidates beyond it within its balls' dilation, by a collar.
+
+    The minimal cover stops a sheet up to ``delta`` short of where the medial sheet ends, as it stops a tube
+    short of its end (:func:`extend_ends`). For every vertex ``v`` on a sheet's border (a side of one triangle
+    only) that has no edge outside the triangles (where a tube leaves the sheet its end is the tube's), the
+    outward direction ``o`` is the mean of its border sides' outward normals in their triangles' planes; the
+    candidate within ``r_v + delta`` of ``v`` that goes farthest along ``o``, at least ``EXTENSION_MIN * delta``
+    and within :data:`SHEET_SLOPE` of the plane, becomes ``v'``. Each border side ``a b`` then gets the collar
+    triangles ``a b b'`` and ``a b' a'`` (one of them when one end moved): a strip along the border, so the
+    Betti numbers do not change. Collar triangles that the curve skeleton would collapse as tube triangles
+    (:func:`drskel.skeleton.curves.collapse_tubes` at ``flatness``: a sheet grows only through
+    :data:`~drskel.skeleton.curves.SHEET_GROWTH`) are not added -- at a round corner they would leave a spur --
+    nor the new vertices left in none; such a vertex ``v`` (a sheet's corner, mostly) is moved to ``v'``
+    instead, where the triangles it is in stay sheets.
+
+    Parameters
+    ----------
+    mesh : SkeletalMesh
+        A 3D skeletal mesh whose triangles are sheets (after :func:`drskel.skeleton.curves.collapse_tubes`).
+    points : array_like, shape (K, 3)
+        Candidate centres (the mesh's frame).
+    radii : array_like, shape (K,)
+        Their radii.
+    samples, normals : array_like, shape (M, 3)
+        The surface samples and their unit normals (for the collar triangles' flatness).
+    delta : float
+        The coverage dilation.
+    flatness : float
+        The sheet threshold of :func:`~drskel.skeleton.curves.collapse_tubes`.
+
+    Returns
+    -------
+    (SkeletalMesh, int)
+        The mesh with the new vertices, triangles and their sides appended (and the corners moved), and the
+        number of vertices added or moved.
+    """
+    from scipy.spatial import cKDTree
+
+    points = as_points(points, "points", mesh.dim)
+    radii = np.asarray(radii, np.float64)
+    delta = check_delta(delta)
+    if mesh.dim != 3 or len(mesh.triangles) == 0 or len(points) == 0:
+        return mesh, 0
+    vertices = mesh.vertices
+    sides = np.sort(triangle_sides(mesh.triangles), axis=1)
+    _, inverse, counts = np.unique(sides, axis=0, return_inverse=True, return_counts=True)
+    border = np.flatnonzero(counts[inverse.ravel()] == 1)
+    if len(border) == 0:
+        return mesh, 0
+    border_sides = sides[border]
+    opposite = mesh.triangles[border // 3][np.arange(len(border)), (border % 3 + 2) % 3]
+    a, b, c = vertices[border_sides[:, 0]], vertices[border_sides[:, 1]], vertices[opposite]
+    along = (b - a) / np.linalg.norm(b - a, axis=1, keepdims=True)
+    out = 0.5 * (a + b) - c
+    out -= (out * along).sum(axis=1, keepdims=True) * along
+    out /= np.maximum(np.linalg.norm(out, axis=1, keepdims=True), 1e-300)
+
+    n = len(vertices)
+    outward, plane = np.zeros((n, 3)), np.zeros((n, 3))
+    for k in range(2):
+        np.add.at(outward, border_sides[:, k], out)
+    t0, t1, t2 = (vertices[mesh.triangles[:, k]] for k in range(3))
+    for tri_normal, triangle in zip(np.cross(t1 - t0, t2 - t0), mesh.triangles.tolist()):
+        for v in triangle:  # sheets are not oriented: each normal turned to agree with the vertex's sum so far
+            plane[v] += tri_normal if plane[v] @ tri_normal >= 0 else -tri_normal
+    sheet_edges = {tuple(e) for e in unique_edges(sides).tolist()}
+    in_sheet = np.array([tuple(e) in sheet_edges for e in np.sort(mesh.edges, axis=1).tolist()], dtype=bool)
+    tube_vertex = np.zeros(n, dtype=bool)
+    tube_vertex[mesh.edges[~in_sheet].reshape(-1)] = True
+
+    tree = cKDTree(points)
+    moved: dict[int, int] = {}  # border vertex -> its new vertex
+    new_vertices, new_radii = [], []
+    for v in np.unique(border_sides).tolist():
+        length = np.linalg.norm(outward[v])
+        if tube_vertex[v] or length < 1e-12:
+            continue
+        o = outward[v] / length
+        up = plane[v] - (plane[v] @ o) * o
+        up /= max(np.linalg.norm(up), 1e-300)
+        near = np.asarray(tree.query_ball_point(vertices[v], mesh.radii[v] + delta), dtype=np.int64)
+        if len(near) == 0:
+            continue
+        offset = points[near] - vertices[v]
+        ahead, height = offset @ o, np.abs(offset @ up)
+        ahead = np.where(height <= SHEET_SLOPE * ahead, ahead, -np.inf)
+        best = int(np.argmax(ahead))
+        if ahead[best] < EXTENSION_MIN * delta:
+            continue
+        moved[v] = n + len(new_vertices)
+        new_vertices.append(points[near[best]])
+        new_radii.append(float(radii[near[best]]))
+    if not moved:
+        return mesh, 0
+    collar = []
+    for i, j in border_sides.tolist():
+        if i in moved and j in moved:
+            collar += [(i, j, moved[j]), (i, moved[j], moved[i])]
+        elif i in moved or j in moved:
+            collar.append((i, j, moved.get(i, moved.get(j))))
+    collar = np.sort(np.asarray(collar, dtype=np.int64), axis=1)
+    grown = SkeletalMesh(np.vstack([vertices, new_vertices]), np.concatenate([mesh.radii, new_radii]),
+                         mesh.edges, collar)
+    threshold = min(SHEET_GROWTH, flatness)
+    collar = collar[triangle_flatness(grown, samples, normals, delta) >= threshold]
+    used = np.unique(collar[collar >= n])
+    # A border vertex whose collar was all dropped (a sheet's round corner) moves to its candidate instead,
+    # where its own triangles stay sheets.
+    in_collar = set(used.tolist())
+    corners = [v for v, added in moved.items() if added not in in_collar]
+    vertices, radii_kept = vertices.copy(), mesh.radii.copy()
+    if corners:
+        incident = [np.flatnonzero((mesh.triangles == v).any(axis=1)) for v in corners]
+        trial = vertices.copy(), radii_kept.copy()
+        for v in corners:
+            trial[0][v], trial[1][v] = grown.vertices[moved[v]], grown.radii[moved[v]]
+        flat = triangle_flatness(SkeletalMesh(trial[0], trial[1], mesh.edges, mesh.triangles), samples, normals, delta)
+        corners = [v for v, rows in zip(corners, incident) if (flat[rows] >= threshold).all()]
+        for v in corners:
+            vertices[v], radii_kept[v] = trial[0][v], trial[1][v]
+    if len(used) == 0 and not corners:
+        return mesh, 0
+    renumber = np.arange(len(grown.vertices))
+    renumber[used] = n + np.arange(len(used))
+    collar = renumber[collar]
+    return SkeletalMesh(vertices=np.vstack([vertices, grown.vertices[used]]),
+                        radii=np.concatenate([radii_kept, grown.radii[used]]),
+                        edges=unique_edges(np.vstack([mesh.edges, triangle_sides(collar)])),
+                        triangles=np.vstack([mesh.triangles, collar])), len(used) + len(corners)
+
 #: Vertices of each branch, after the junction, through which its axis line is fitted.
 #: Two, measured on the tuning shapes' fits (Y0, T0, X0 clean, Y0 noise; skeleton HD / D): 0.0063, 0.0101,
 #: 0.0052, 0.0055; three: 0.0063, 0.0169, 0.0057, 0.0116 (the arms bend); moving it on to the largest candidate
@@ -171,19 +311,39 @@ def _branch_line(vertices: np.ndarray, neighbours: list, junction: int, first: i
     return (points.mean(axis=0), direction / norm) if norm > 0 else None
 
 
+def _meeting_point(lines: list, dim: int):
+    """The point nearest all ``lines`` (least squares) and its RMS distance to them; None when they are parallel."""
+    eye = np.eye(dim)
+    normal = sum(eye - np.outer(d, d) for _, d in lines)
+    right = sum((eye - np.outer(d, d)) @ p for p, d in lines)
+    if np.linalg.cond(normal) > 1e6:
+        return None
+    centre = np.linalg.solve(normal, right)
+    miss = np.sqrt(np.mean([np.sum(((eye - np.outer(d, d)) @ (centre - p)) ** 2) for p, d in lines]))
+    return centre, miss
+
+
 def center_junctions(mesh: SkeletalMesh, points, radii) -> tuple[SkeletalMesh, int]:
-    """Move each junction ball to where its branches' axes meet.
+    """Move each junction ball to where its branches' axes meet; merge a junction split in two.
 
     The minimal cover is content with any ball that covers a junction's samples, often one off-centre towards
     an arm, and the branches then meet away from the true junction. For a junction -- a vertex of degree >= 3
     in no triangle -- a line is fitted through the first ``BRANCH_LINE_VERTICES`` vertices of each branch
     leaving it, and the point nearest all the lines (least squares) becomes its centre when it lies within
-    the junction's ball; its radius becomes that of the candidate nearest the new centre.
+    the junction's ball and the lines pass within ``MEET`` times its radius of it (RMS); its radius becomes
+    that of the candidate nearest the new centre.
+
+    A junction of four or more arms is often covered by two junction balls joined by an edge, each taking
+    some of the arms (a short spurious branch between them). Two junctions joined by an edge, sharing no
+    neighbour, whose arms' lines all meet (the same test, pooled, within either ball) are merged first into
+    one ball at that point; two real junctions a short tube apart have arms whose lines meet at two points,
+    and stay apart.
 
     Returns
     -------
     (SkeletalMesh, int)
-        The mesh (same vertices, edges, triangles; junction centres and radii moved) and the number moved.
+        The mesh (junction centres and radii moved; a merged pair's second ball removed, its edges moved to
+        the first) and the number of junctions moved or merged.
     """
     from scipy.spatial import cKDTree
 
@@ -200,29 +360,56 @@ def center_junctions(mesh: SkeletalMesh, points, radii) -> tuple[SkeletalMesh, i
     in_triangle[mesh.triangles.ravel()] = True
     vertices, radii_out = mesh.vertices.copy(), mesh.radii.copy()
     tree = cKDTree(points)
-    moved = 0
-    eye = np.eye(mesh.dim)
+
+    def junction(vertex: int) -> bool:
+        return len(neighbours[vertex]) >= 3 and not in_triangle[vertex]
+
+    def arm_lines(vertex: int, skip: int = -1) -> list:
+        return [line for first in neighbours[vertex] if first != skip
+                and (line := _branch_line(mesh.vertices, neighbours, vertex, first)) is not None]
+
+    done, merged_into, moved = set(), {}, 0
+    pairs = [(a, b) for a, b in mesh.edges.tolist() if junction(a) and junction(b)
+             and not set(neighbours[a]) & set(neighbours[b])]
+    for a, b in sorted(pairs, key=lambda e: np.linalg.norm(mesh.vertices[e[0]] - mesh.vertices[e[1]])):
+        if a in done or b in done:
+            continue
+        lines = arm_lines(a, skip=b) + arm_lines(b, skip=a)
+        met = _meeting_point(lines, mesh.dim) if len(lines) >= 3 else None
+        if met is None:
+            continue
+        centre, miss = met
+        inside = min(np.linalg.norm(centre - mesh.vertices[v]) - mesh.radii[v] for v in (a, b)) <= 0
+        if not inside or miss > MEET * max(mesh.radii[a], mesh.radii[b]):
+            continue
+        vertices[a], radii_out[a] = centre, radii[tree.query(centre)[1]]
+        merged_into[b] = a
+        done.update((a, b))
+        moved += 1
     for vertex in range(n):
-        if len(neighbours[vertex]) < 3 or in_triangle[vertex]:
+        if vertex in done or not junction(vertex):
             continue
-        lines = [line for first in neighbours[vertex]
-                 if (line := _branch_line(mesh.vertices, neighbours, vertex, first)) is not None]
-        if len(lines) < 3:
+        lines = arm_lines(vertex)
+        met = _meeting_point(lines, mesh.dim) if len(lines) >= 3 else None
+        if met is None:
             continue
-        normal = sum(eye - np.outer(d, d) for _, d in lines)
-        right = sum((eye - np.outer(d, d)) @ p for p, d in lines)
-        if np.linalg.cond(normal) > 1e6:
-            continue
-        centre = np.linalg.solve(normal, right)
-        if np.linalg.norm(centre - mesh.vertices[vertex]) > mesh.radii[vertex]:
-            continue
+        centre, miss = met
         # Lines that do not meet (curved branches, a ring's junction) give no junction point.
-        miss = np.sqrt(np.mean([np.sum(((eye - np.outer(d, d)) @ (centre - p)) ** 2) for p, d in lines]))
-        if miss > MEET * mesh.radii[vertex]:
+        if np.linalg.norm(centre - mesh.vertices[vertex]) > mesh.radii[vertex] or miss > MEET * mesh.radii[vertex]:
             continue
         vertices[vertex] = centre
         radii_out[vertex] = radii[tree.query(centre)[1]]
         moved += 1
     if moved == 0:
         return mesh, 0
-    return SkeletalMesh(vertices=vertices, radii=radii_out, edges=mesh.edges, triangles=mesh.triangles), moved
+    if not merged_into:
+        return SkeletalMesh(vertices=vertices, radii=radii_out, edges=mesh.edges, triangles=mesh.triangles), moved
+    index = np.arange(n)
+    for b, a in merged_into.items():
+        index[b] = a
+    keep = np.ones(n, dtype=bool)
+    keep[list(merged_into)] = False
+    renumber = np.cumsum(keep) - 1
+    edges = unique_edges(renumber[index[mesh.edges]])
+    return SkeletalMesh(vertices=vertices[keep], radii=radii_out[keep], edges=edges,
+                        triangles=renumber[index[mesh.triangles]]), moved

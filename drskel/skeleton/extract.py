@@ -25,7 +25,12 @@ from drskel.skeleton.candidates import (
     trace_candidates,
     voronoi_pole_candidates,
 )
-from drskel.skeleton.cleanup import center_junctions, extend_ends, prune_ligatures
+from drskel.skeleton.cleanup import (
+    center_junctions,
+    extend_ends,
+    extend_sheets,
+    prune_ligatures,
+)
 from drskel.skeleton.curves import (
     KIND_NAMES,
     SHEET_FLATNESS,
@@ -76,7 +81,8 @@ class Skeleton:
         of ``selection.indices``, then the candidates added to join its pieces (``connect``),
         less the end balls pruned from corners (``prune_angle``) and the ligatures (``ligature``); in 3D with
         ``collapse_tubes``, the triangles on tubes collapsed into edges; with ``extend_ends``, the candidates
-        that extend its ends appended.
+        that extend its ends appended; with ``extend_sheets``, those that extend its sheets' borders, with
+        their collar triangles.
     delta : float
         The coverage dilation used.
     bridged : numpy.ndarray, shape (M,), bool
@@ -235,6 +241,9 @@ def skeleton_from_candidates(
         mesh, _ = _timed(timings, "centring", center_junctions, mesh, candidates.points, candidates.radius)
     if config.extend_ends:  # last: the ends that the tests above kept
         mesh, _ = _timed(timings, "extending", extend_ends, mesh, candidates.points, candidates.radius, delta)
+    if config.extend_sheets and mesh.dim == 3:
+        mesh, _ = _timed(timings, "sheet borders", extend_sheets, mesh, candidates.points, candidates.radius,
+                         samples.points, samples.normals, delta, config.collapse_tubes or SHEET_FLATNESS)
     curve = (_timed(timings, "curve", curve_skeleton, mesh, samples.points, samples.normals, delta,
                     config.collapse_tubes or SHEET_FLATNESS) if mesh.dim == 3 else None)
     log.info(
