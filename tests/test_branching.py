@@ -326,6 +326,10 @@ def test_two_real_junctions_a_tube_apart_stay_apart():
     mesh = SkeletalMesh(vertices, np.full(6, 0.2), np.sort(edges, axis=1), np.zeros((0, 3), int))
     kept, _ = center_junctions(mesh, vertices, np.full(6, 0.2))
     assert len(kept.vertices) == 6 and graph_counts(kept)["junctions"] == 2
+    # The split X's arms, but balls that do not overlap (a tube between them): left apart.
+    apart = split_x(0.05)
+    apart = SkeletalMesh(apart.vertices, np.full(len(apart.vertices), 0.04), apart.edges, apart.triangles)
+    assert len(center_junctions(apart, np.zeros((1, 3)), np.array([0.04]))[0].vertices) == len(apart.vertices)
 
 # ------------------------------------------------------------------------------------------ the benchmark
 

@@ -335,9 +335,9 @@ def center_junctions(mesh: SkeletalMesh, points, radii) -> tuple[SkeletalMesh, i
 
     A junction of four or more arms is often covered by two junction balls joined by an edge, each taking
     some of the arms (a short spurious branch between them). Two junctions joined by an edge, sharing no
-    neighbour, whose arms' lines all meet (the same test, pooled, within either ball) are merged first into
-    one ball at that point; two real junctions a short tube apart have arms whose lines meet at two points,
-    and stay apart.
+    neighbour, whose balls overlap and whose arms' lines all meet (the same test, pooled, within either ball)
+    are merged first into one ball at that point. Two real junctions a tube apart keep it: their balls do not
+    overlap (a ring's junction with a connector to the next ring), or their arms' lines meet at two points.
 
     Returns
     -------
@@ -370,7 +370,8 @@ def center_junctions(mesh: SkeletalMesh, points, radii) -> tuple[SkeletalMesh, i
 
     done, merged_into, moved = set(), {}, 0
     pairs = [(a, b) for a, b in mesh.edges.tolist() if junction(a) and junction(b)
-             and not set(neighbours[a]) & set(neighbours[b])]
+             and not set(neighbours[a]) & set(neighbours[b])
+             and np.linalg.norm(mesh.vertices[a] - mesh.vertices[b]) < mesh.radii[a] + mesh.radii[b]]
     for a, b in sorted(pairs, key=lambda e: np.linalg.norm(mesh.vertices[e[0]] - mesh.vertices[e[1]])):
         if a in done or b in done:
             continue
