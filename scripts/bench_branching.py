@@ -279,7 +279,7 @@ class Method:
 #: then what was kept (``final``); see docs/branching.md for what each did. ``connect`` (the 3D joining of
 #: split pieces) is not in the list: on the tuning shapes' clean fits it changed nothing (no skeleton was
 #: split) and cost 2-85 s per shape.
-FINAL = dict(collapse_tubes=0.75, center_junctions=True, extend_ends=True)
+FINAL = dict(collapse_tubes=0.75, center_junctions=True, extend_ends=True, extend_sheets=True)
 METHODS = (
     Method("before", {}),
     Method("collapse", dict(collapse_tubes=0.75)),
@@ -287,8 +287,8 @@ METHODS = (
     Method("collapse+ligature", dict(collapse_tubes=0.75, ligature=2.0)),
     Method("collapse+extend", dict(collapse_tubes=0.75, extend_ends=True)),
     Method("collapse+centre", dict(collapse_tubes=0.75, center_junctions=True)),
+    Method("collapse+sheets", dict(collapse_tubes=0.75, extend_sheets=True)),
     Method("final", FINAL),
-    Method("final+sheets", dict(FINAL, extend_sheets=True)),
     Method("Coverage Axis", None),
 )
 

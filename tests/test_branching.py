@@ -265,6 +265,21 @@ def test_sheet_border_grows_a_collar_to_the_candidates():
     assert extend_sheets(sheet, candidates, np.full(len(candidates), 0.1), samples, rim, 0.1, 0.75)[1] == 0
 
 
+
+def test_sheet_collar_keeps_the_betti_numbers_where_part_of_it_is_left_out():
+    # A rim of normals in the plane along x > 0.45 (a round edge there): the collar's triangles near it fail the
+    # flatness test, the others pass; whole sides' collars are kept or left out, so no loop closes.
+    sheet = square_sheet()
+    faces, face_normals = slab_faces()
+    rim = np.array([[0.5, y, z] for y in np.linspace(-0.5, 0.5, 40) for z in np.linspace(-0.1, 0.1, 12)])
+    samples = np.vstack([faces, rim])
+    normals = np.vstack([face_normals, np.tile([1.0, 0.0, 0.0], (len(rim), 1))])
+    grid = np.linspace(-0.5, 0.5, 41)
+    flat = np.array([[x, y, 0.0] for x in grid for y in grid])
+    for delta in (0.05, 0.1, 0.15):
+        grown, _ = extend_sheets(sheet, flat, np.full(len(flat), 0.1), samples, normals, delta, 0.75)
+        assert metrics.betti_numbers(len(grown.vertices), grown.edges, grown.triangles) == (1, 0), delta
+
 def test_sheet_corner_with_a_tube_is_the_tubes_end():
     sheet = square_sheet()
     tube = np.array([[0.7, 0.7, 0.0]])

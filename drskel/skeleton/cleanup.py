@@ -160,9 +160,9 @@ def extend_sheets(mesh: SkeletalMesh, points, radii, samples, normals, delta: fl
     candidate within ``r_v + delta`` of ``v`` that goes farthest along ``o``, at least ``EXTENSION_MIN * delta``
     and within :data:`SHEET_SLOPE` of the plane, becomes ``v'``. Each border side ``a b`` then gets the collar
     triangles ``a b b'`` and ``a b' a'`` (one of them when one end moved): a strip along the border, so the
-    Betti numbers do not change. Collar triangles that the curve skeleton would collapse as tube triangles
+    Betti numbers do not change. A side's collar that the curve skeleton would collapse as tube triangles
     (:func:`drskel.skeleton.curves.collapse_tubes` at ``flatness``: a sheet grows only through
-    :data:`~drskel.skeleton.curves.SHEET_GROWTH`) are not added -- at a round corner they would leave a spur --
+    :data:`~drskel.skeleton.curves.SHEET_GROWTH`) is not added -- at a round corner it would leave a spur --
     nor the new vertices left in none; such a vertex ``v`` (a sheet's corner, mostly) is moved to ``v'``
     instead, where the triangles it is in stay sheets.
 
@@ -245,17 +245,23 @@ def extend_sheets(mesh: SkeletalMesh, points, radii, samples, normals, delta: fl
         new_radii.append(float(radii[near[best]]))
     if not moved:
         return mesh, 0
-    collar = []
-    for i, j in border_sides.tolist():
+    collar, unit = [], []  # each border side's one or two triangles, kept or left out together
+    for side, (i, j) in enumerate(border_sides.tolist()):
         if i in moved and j in moved:
             collar += [(i, j, moved[j]), (i, moved[j], moved[i])]
+            unit += [side, side]
         elif i in moved or j in moved:
             collar.append((i, j, moved.get(i, moved.get(j))))
-    collar = np.sort(np.asarray(collar, dtype=np.int64), axis=1)
+            unit.append(side)
+    collar, unit = np.sort(np.asarray(collar, dtype=np.int64), axis=1), np.asarray(unit)
     grown = SkeletalMesh(np.vstack([vertices, new_vertices]), np.concatenate([mesh.radii, new_radii]),
                          mesh.edges, collar)
     threshold = min(SHEET_GROWTH, flatness)
-    collar = collar[triangle_flatness(grown, samples, normals, delta) >= threshold]
+    # Whole units only: a side's second triangle alone would hang from a vertex and, with its neighbour's,
+    # close a loop round the missing first one.
+    failed = np.zeros(len(border_sides), dtype=bool)
+    failed[unit[triangle_flatness(grown, samples, normals, delta) < threshold]] = True
+    collar = collar[~failed[unit]]
     used = np.unique(collar[collar >= n])
     # A border vertex whose collar was all dropped (a sheet's round corner) moves to its candidate instead,
     # where its own triangles stay sheets.
