@@ -2,7 +2,7 @@
 training (it reads each run's morph.npz and the exact SDFs, nothing of the fit).
 
     PYTHONPATH=. python scripts/bench_morph.py --out out/bench_morph [--pairs translation ellipse ...]
-        [--methods adaptive nise] [--threads 1] [--evaluate-only]
+        [--methods adaptive nise] [--threads 1] [--ends exact] [--evaluate-only]
 
 Writes ``bench_morph.csv`` (pair, method, metric, value, target, met), ``bench_morph.png`` (V(t)/V* of every
 run) and each run's folder (``python -m drskel.morph``'s outputs). Metrics (the issue's targets):
@@ -15,6 +15,9 @@ run) and each run's folder (``python -m drskel.morph``'s outputs). Metrics (the 
 * lse_rms, eikonal_rms: residuals at space-time points in the band |f| < 0.05;
 * particles: mean |g1| of points of S0 advected by V (RK4) to t = 1, as a fraction of the box side;
 * seconds: training wall time (warm start + morph) on this machine.
+
+``--ends exact`` trains with exact ends (``MorphConfig.ends``; no warm start, ``pretrain_steps`` unused) into
+folders and labels suffixed ``exact``; such a morph.npz holds both shapes, and the metrics read it alone.
 """
 
 from __future__ import annotations
@@ -180,6 +183,8 @@ def main(argv=None) -> int:
                         help="override MorphConfig fields of every run (e.g. lse_ramp=600); the runs' folders and "
                         "labels get --tag")
     parser.add_argument("--tag", default="", help="suffix of the runs' folders and method labels")
+    parser.add_argument("--ends", choices=("learned", "exact"), default="learned",
+                        help="MorphConfig.ends of every run; exact: the folders and labels get the suffix 'exact'")
     parser.add_argument("--evaluate-only", action="store_true",
                         help="evaluate the runs already in --out (training only the missing ones)")
     parser.add_argument("--step-ratio", type=Path, default=None, metavar="PYTHON",
@@ -215,12 +220,16 @@ def main(argv=None) -> int:
         kind = fields[name] if isinstance(fields[name], type) else {"int": int, "float": float, "bool": bool,
                                                                     "str": str}[str(fields[name])]
         overrides[name] = value.lower() in ("1", "true") if kind is bool else kind(value)
-    tag = f"_{args.tag}" if args.tag else ""
+    if args.ends == "exact":
+        overrides["ends"] = "exact"
+    suffix = " ".join(part for part in ("exact" if args.ends == "exact" else "", args.tag) if part)
+    tag = "_" + suffix.replace(" ", "_") if suffix else ""
+    label_suffix = f" {suffix}" if suffix else ""
     rows, curves = [], {}
     for pair, method, seed in runs:
         g0, g1 = shapes[pair]
         run = args.out / (f"{pair}_{method}" + (f"_seed{seed}" if seed else "") + tag)
-        label = method + (f" seed{seed}" if seed else "") + (f" {args.tag}" if args.tag else "")
+        label = method + (f" seed{seed}" if seed else "") + label_suffix
         if not args.evaluate_only or not (run / "morph.npz").exists():
             settings = dict(BENCH_2D if g0.dim == 2 else BENCH_3D)
             if args.steps:
@@ -241,15 +250,17 @@ def main(argv=None) -> int:
         write(args.out, rows, curves)
     # nise vs adaptive drift ratio on the ellipse
     drift = {(r[0], r[1]): float(r[3]) for r in rows if r[2] == "drift"}
-    if ("ellipse", "nise") in drift and ("ellipse", "adaptive") in drift:
-        ratio = drift[("ellipse", "nise")] / max(drift[("ellipse", "adaptive")], 1e-12)
-        rows.append(["ellipse", "nise/adaptive", "drift_ratio", f"{ratio:.4g}", ">= 5",
+    nise, adaptive = ("ellipse", "nise" + label_suffix), ("ellipse", "adaptive" + label_suffix)
+    if nise in drift and adaptive in drift:
+        ratio = drift[nise] / max(drift[adaptive], 1e-12)
+        rows.append(["ellipse", "nise/adaptive" + label_suffix, "drift_ratio", f"{ratio:.4g}", ">= 5",
                      "met" if ratio >= 5 else "missed"])
     for pair in args.pairs:
-        seeds = [float(r[3]) for r in rows if r[0] == pair and r[1].startswith("adaptive") and r[2] == "drift"]
+        seeds = [float(r[3]) for r in rows if r[0] == pair and r[1].startswith("adaptive")
+                 and r[1].endswith(label_suffix) and r[2] == "drift"]
         if len(seeds) > 1:
             spread = 100 * (max(seeds) - min(seeds))
-            rows.append([pair, f"adaptive x{len(seeds)} seeds", "drift_spread_points", f"{spread:.4g}", "<= 0.2",
+            rows.append([pair, f"adaptive x{len(seeds)} seeds{label_suffix}", "drift_spread_points", f"{spread:.4g}", "<= 0.2",
                          "met" if spread <= 0.2 else "missed"])
     write(args.out, rows, curves)
     return 0

@@ -1,6 +1,7 @@
 """drskel.morph: float64 finite-difference checks of the space-time field's and the velocities' jets, of div V
 and of the parameter gradient of every loss term; the exact shapes; a short morph; the command line."""
 
+import dataclasses
 import json
 import subprocess
 import sys
@@ -14,6 +15,7 @@ from drskel.morph import losses, shapes
 from drskel.morph.config import MorphConfig
 from drskel.morph.fit import Batch, match_volumes, morph_loss
 from drskel.morph.model import (
+    EndsJet,
     FieldJet,
     MorphField,
     field_spec,
@@ -34,6 +36,7 @@ from tests.fd import (
 )
 
 METHODS = ("adaptive", "divfree", "free")
+EXACT_AREA = 0.03  # the short exact-ends morph's area tolerance (measured: see its test)
 
 
 def nets(method, dim, seed=0):
@@ -138,9 +141,14 @@ def test_adaptive_divergence_vanishes_on_the_zero_level_set_only(dim):
     assert np.abs(off).max() > 1e-4
 
 
-def batch64(method, dim, seed=3):
+def batch64(method, dim, seed=3, ends="learned"):
     rng = np.random.default_rng(seed)
     x, t = space_time(20, dim, seed)
+    if ends == "exact":  # the shapes' values and gradients at the space-time points, no end points
+        g0, g1 = rng.normal(0.0, 0.3, (2, 20))
+        grad0, grad1 = rng.normal(size=(2, 20, dim))
+        return Batch(tensor64(x), tensor64(t), tensor64(g1), None, None, None, None, tensor64(g0),
+                     jets.columns(tensor64(grad0)), jets.columns(tensor64(grad1)))
     xe = rng.uniform(-0.8, 0.8, (16, dim))
     te = np.repeat([0.0, 1.0], 8)
     ge = rng.normal(0.0, 0.3, 16)
@@ -150,13 +158,15 @@ def batch64(method, dim, seed=3):
                  tensor64(ge), jets.columns(tensor64(grad_ge)))
 
 
+@pytest.mark.parametrize("ends", ("learned", "exact"))
 @pytest.mark.parametrize("method", METHODS + ("nise",))
 @pytest.mark.parametrize("dim", (2, 3))
-def test_parameter_gradient_of_each_loss_term(method, dim):
+def test_parameter_gradient_of_each_loss_term(method, dim, ends):
+    """With exact ends the Dirichlet and Neumann terms are not built (they vanish identically)."""
     f_spec, v_spec, f, v = nets(method, dim, seed=6)
     params = f if v is None else np.concatenate([f, v])
-    config = MorphConfig(method=method)
-    batch = batch64(method, dim)
+    config = MorphConfig(method=method, ends=ends)
+    batch = batch64(method, dim, ends=ends)
     split = f_spec.param_count
 
     def term(name):
@@ -168,9 +178,12 @@ def test_parameter_gradient_of_each_loss_term(method, dim):
             return total if name == "total" else terms[name]
         return loss
 
-    for name in (*losses.TERMS, "total"):
+    names = [name for name in losses.TERMS if ends == "learned" or name not in ("dirichlet", "neumann")]
+    assert set(morph_loss(config, dim, f_spec, v_spec, flat64(f), None if v is None else flat64(v), batch)[1]) \
+        == set(names)
+    for name in (*names, "total"):
         check_parameter_gradient(term(name), params, count=12, rtol=1e-5, atol=1e-7 if name != "total" else 1e-4,
-                                 what=f"{method} {dim}D {name}")
+                                 what=f"{method} {dim}D {ends} ends {name}")
 
 
 def test_level_set_weight_ramp_and_its_parameter_gradient():
@@ -268,6 +281,134 @@ def test_morph_file_round_trip(tmp_path):
         load_morph(tmp_path / "bad.npz")
 
 
+# ---------------------------------------------------------------------- exact ends
+def end_shapes(dim):
+    """Smooth exact shapes (away from their centres and medial axes), the second scaled as the volume matching
+    does."""
+    if dim == 2:
+        return shapes.builtin("disk"), shapes.Scaled(shapes.builtin("ellipse"), (0.05, 0.0), 0.9)
+    return shapes.builtin("sphere"), shapes.Scaled(shapes.builtin("torus"), (0.0, 0.0, 0.1), 1.1)
+
+
+def exact_morph(method="adaptive", dim=2):
+    f_spec, v_spec, f, v = nets(method, dim)
+    g0, g1 = end_shapes(dim)
+    return MorphField(method, f_spec, v_spec, f, np.zeros(0) if v is None else v, 0.1, None, g1, {}, "exact", g0)
+
+
+@pytest.mark.parametrize("dim", (2, 3))
+def test_exact_ends_jet_matches_finite_differences_and_the_ends(dim):
+    f_spec, _, f, _ = nets("free", dim)
+    g0, g1 = end_shapes(dim)
+    x, t = space_time(30, dim)
+
+    def jet(p, tt):
+        ends = [(tensor64(u), jets.columns(tensor64(grad))) for u, grad in (g0.values(p), g1.values(p))]
+        return EndsJet(field_jet(f_spec, f, p, tt), tensor64(tt), ends)
+
+    def value(p, tt=t):
+        return to_numpy(jet(p, tt).value)
+
+    exact = jet(x, t)
+    assert_close(exact.grad_columns, jacobian_fd(value, x), what="grad f (exact ends)")
+    assert_close(exact.dt, (value(x, t + 1e-6) - value(x, t - 1e-6)) / 2e-6, what="d_t f (exact ends)")
+    h = to_numpy(field_jet(f_spec, f, x, t).value)
+    assert_close(exact.value, (1 - t) * g0.values(x)[0] + t * g1.values(x)[0] + t * (1 - t) * h, rtol=1e-12,
+                 atol=1e-12, what="the blend")
+    for i, g in ((0, g0), (1, g1)):  # f(., i) = g_i: exactly in float64, to float32 rounding in MorphField.values
+        end = np.full(len(x), float(i))
+        assert np.array_equal(value(x, end), g.values(x)[0])
+        assert np.array_equal(to_numpy(jet(x, end).grad_columns), g.values(x)[1])
+        assert np.abs(exact_morph(dim=dim).values(x, float(i))[0] - g.values(x)[0]).max() < 1e-6
+
+
+def test_shapes_follow_the_per_lane_protocol():
+    """Each exact shape's eval_dr (per lane, for the slices of exact-ends morphs) is its float64 values()."""
+    from drskel.fields.analytic import evaluate
+
+    rng = np.random.default_rng(0)
+    square = shapes.Polygon((np.array([[-0.3, -0.3], [0.3, -0.3], [0.3, 0.3], [-0.3, 0.3]]),
+                             np.array([[-0.1, -0.1], [-0.1, 0.1], [0.1, 0.1], [0.1, -0.1]])))  # with a hole
+    cases = [shapes.builtin(name) for name in ("disk", "ellipse", "square45", "cylinder", "cube45", "torus")]
+    cases += [square, shapes.Scaled(square, (0.1, 0.0), 0.8), shapes.Scaled(shapes.builtin("ellipse"), (0.0, 0.1), 1.2)]
+    for target in cases:
+        p = rng.uniform(-0.9, 0.9, (500, target.dim))
+        u, grad = evaluate(target, p, double=True)
+        expected_u, expected_grad = target.values(p)
+        assert np.allclose(u, expected_u, rtol=0, atol=1e-12), target.name
+        assert np.allclose(grad, expected_grad, rtol=0, atol=1e-10), target.name
+        assert target.dr_state() == ()
+
+
+@pytest.mark.parametrize("method", ("adaptive", "nise"))
+def test_exact_ends_slice_is_a_field_of_both_protocols(method):
+    from drskel.fields.analytic import evaluate
+    from drskel.fields.blend import Blend
+
+    morph = exact_morph(method)
+    x, _ = space_time(50, 2)
+    value, grad, _ = morph.values(x, 0.3)
+    sliced = morph.at(0.3)
+    assert isinstance(sliced, Blend) and sliced.dim == 2
+    values = sliced.values(x)
+    assert np.allclose(values.u, value, atol=1e-5) and np.allclose(values.grad, grad, atol=1e-4)
+    u, g = evaluate(sliced, x)  # the per-lane protocol: the shapes' eval_dr, the network's cooperative vectors
+    assert np.allclose(u, value, atol=1e-4) and np.allclose(g, grad, atol=1e-3)
+    assert len(sliced.dr_state()) == 2  # the parts' states and the weights, for dr.freeze
+    with pytest.raises(InputError, match="hess_grad"):
+        sliced.values(x, hess_grad=True)
+    assert np.isfinite(morph.velocity(x, 0.3)).all()  # nise reads the stored g1
+
+
+def test_exact_ends_morph_file_round_trip(tmp_path):
+    from drskel.fields.neural import FieldSpec, NeuralField
+    from drskel.fields.neural import init_params as field_init
+    from drskel.io.clouds import Normalization
+    from drskel.morph.shapes import shape_record
+
+    spec = FieldSpec(dim=2, width=8, depth=2)
+    fitted = shapes.FieldTarget(NeuralField(spec, field_init(spec, 0), Normalization(np.array([0.5, -1.0]), 3.0)),
+                                "fitted")
+    glyph = shapes.Scaled(shapes.Polygon((np.array([[-0.3, -0.3], [0.3, -0.3], [0.0, 0.4]]),), "tri"), (0.0, 0.1), 0.9)
+    base = exact_morph("divfree")
+    for g0, g1 in ((glyph, fitted), (shapes.builtin("disk"), shapes.builtin("ellipse"))):
+        morph = dataclasses.replace(base, source=g0, target=g1)
+        morph.save(tmp_path / "morph.npz")
+        back = load_morph(tmp_path / "morph.npz", target=shapes.builtin("square"))  # target: not used
+        assert back.ends == "exact" and back.f_spec == base.f_spec and np.array_equal(back.v_params, base.v_params)
+        x, t = space_time(40, 2)
+        for a, b in zip(morph.values(x, t), back.values(x, t)):
+            assert np.array_equal(a, b)
+        assert np.array_equal(back.velocity(x, t), morph.velocity(x, t))
+    assert back.source == shapes.builtin("disk") and back.target == shapes.builtin("ellipse")
+    with pytest.raises(InputError, match="cannot be stored"):
+        shape_record(shapes.AnalyticTarget(morph.at(0.5)), {}, "g0")
+    with pytest.raises(InputError, match="both shapes"):
+        MorphField("divfree", base.f_spec, base.v_spec, base.f_params, base.v_params, ends="exact")
+
+
+def test_short_exact_ends_morph_keeps_its_area(tmp_path):
+    """The short morph of the test below with exact ends (no warm start): the area within {EXACT_AREA} at every
+    frame; the ends are the shapes; it moves; morph.npz alone rebuilds it."""
+    from drskel.morph.api import morph
+    from drskel.morph.shapes import grid_points
+
+    config = MorphConfig(ends="exact", width=64, velocity_width=32, velocity_depth=2, batch=512, steps=500, lr=5e-4,
+                         lr_final=5e-5)
+    result = morph("disk-west", "disk-east", tmp_path / "run", config, frames=5, skeletons=True)
+    area = np.pi * 0.09
+    ratios = result.volumes / area
+    assert np.all(np.abs(ratios - 1) <= EXACT_AREA), ratios
+    points = grid_points(2, 256)
+    back = load_morph(tmp_path / "run" / "morph.npz")
+    for t, centre in ((0.0, -0.1), (0.5, 0.0), (1.0, 0.1)):
+        inside = points[back.values(points, t)[0] < 0]
+        assert abs(inside[:, 0].mean() - centre) < 0.03 and abs(inside[:, 1].mean()) < 0.03, (t, inside.mean(axis=0))
+    summary = json.loads((tmp_path / "run" / "morph.json").read_text())
+    assert all(frame["betti"] == [1, 0] for frame in summary["frames"])  # every frame's skeleton, from the Blend
+    assert np.isnan(result.fit.history[:, result.fit.columns.index("dirichlet")]).all()
+
+
 # ---------------------------------------------------------------------- the command line
 def run_cli(*args, cwd):
     return subprocess.run([sys.executable, "-m", "drskel.morph", *args], cwd=cwd, capture_output=True, text=True,
@@ -332,6 +473,7 @@ def test_bad_shapes_exit_2_with_one_message(tmp_path, args, message):
 @pytest.mark.parametrize("args,message", [
     (["disk", "disk", "--frames", "1"], "frames"),
     (["disk", "disk", "--method", "magic"], "invalid choice"),
+    (["disk", "disk", "--ends", "magic"], "invalid choice"),
     (["disk", "disk", "--steps", "0"], "steps"),
     (["disk"], "both SOURCE and TARGET"),
 ])
@@ -362,13 +504,13 @@ def tiny_config(**overrides):
     return MorphConfig(**{**settings, **overrides})
 
 
-@pytest.mark.parametrize("stop_at", ["pretrain", "morph"])
-def test_interrupted_morph_resumes_to_the_same_weights(stop_at):
+@pytest.mark.parametrize("stop_at,ends", [("pretrain", "learned"), ("morph", "learned"), ("morph", "exact")])
+def test_interrupted_morph_resumes_to_the_same_weights(stop_at, ends):
     import threading
 
     from drskel.morph.api import morph
 
-    config = tiny_config()
+    config = tiny_config(ends=ends)
     whole = morph("disk", "disk-right", None, config, frames=2, skeletons=False)
     stop = threading.Event()
 
@@ -406,10 +548,12 @@ def test_short_morph_of_a_translated_disk_keeps_its_area():
         assert abs(inside[:, 0].mean() - centre) < 0.03 and abs(inside[:, 1].mean()) < 0.03, (t, inside.mean(axis=0))
 
 
-def test_3d_morph_writes_meshes_and_a_film_strip(tmp_path):
+@pytest.mark.parametrize("ends", ("learned", "exact"))
+def test_3d_morph_writes_meshes_and_a_film_strip(tmp_path, ends):
+    """With exact ends the film strip sphere-traces the Blend of the slices (the shapes' eval_dr)."""
     from drskel.morph.api import morph
 
-    config = tiny_config(steps=3, pretrain_steps=3)
+    config = tiny_config(steps=3, pretrain_steps=3, ends=ends)
     result = morph("cylinder", "torus", tmp_path / "run", config, frames=2, skeletons=False, render=True)
     summary = json.loads((tmp_path / "run" / "morph.json").read_text())
     assert summary["dim"] == 3 and (tmp_path / "run" / "frames" / "t_1.00.ply").exists()

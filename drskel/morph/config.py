@@ -19,6 +19,7 @@ from drskel.config import option
 from drskel.errors import InputError
 
 METHODS = ("adaptive", "divfree", "free", "nise")
+ENDS = ("learned", "exact")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -30,6 +31,14 @@ class MorphConfig:
         "velocity: adaptive = curl D + beta(f) grad u [VPM], divfree = curl D, free = an unconstrained network, "
         "nise = -(g1 - f) grad f / |grad f| [NISE]",
         choices=METHODS,
+    )
+    ends: str = option(
+        "learned",
+        "learned = f is the space-time SIREN, fitted to g0 and g1 at t = 0, 1 (Dirichlet + Neumann, after the warm "
+        "start) [VPM]; exact = f(x, t) = (1 - t) g0(x) + t g1(x) + t (1 - t) h(x, t) with h the SIREN, starting at "
+        "h = 0: f(., 0) = g0 and f(., 1) = g1 by construction, no end terms, no warm start (measurements: "
+        "docs/morph.md)",
+        choices=ENDS,
     )
     # --- networks [SIREN]
     width: int = option(64, "neurons per hidden layer of the space-time field f(x, t)")
@@ -66,7 +75,8 @@ class MorphConfig:
     w_kinetic: float = option(0.0, "weight of mean |V|^2 over space-time, the flow's kinetic energy [BB] (not in "
                               "[VPM]): prefers the constant-speed, least-deforming motion")
     # --- schedule
-    pretrain_steps: int = option(200, "steps fitting f(., t) = g0 for every t before the morph (the warm start)")
+    pretrain_steps: int = option(200, "steps fitting f(., t) = g0 for every t before the morph (the warm start; "
+                                 "none with exact ends)")
     pretrain_lr: float = option(
         1.5e-3, "Adam learning rate of the warm start at its start, cosine decay to pretrain_lr_final")
     pretrain_lr_final: float = option(5e-4, "learning rate of the warm start at its last step")
@@ -97,6 +107,8 @@ class MorphConfig:
     def __post_init__(self):
         if self.method not in METHODS:
             raise InputError(f"method: expected one of {', '.join(METHODS)}, got {self.method!r}")
+        if self.ends not in ENDS:
+            raise InputError(f"ends: expected one of {', '.join(ENDS)}, got {self.ends!r}")
         for name in ("width", "depth", "velocity_width", "velocity_depth", "batch", "batch_ends", "batch_surface",
                      "steps"):
             value = getattr(self, name)

@@ -7,7 +7,12 @@ resumes exactly. Space-time points: ``near_fraction`` of them near S0 or S1 (Gau
 ``near_sigma``), the rest uniform in [-1 - shell, 1 + shell]^d, t uniform in [0, 1]. Ends: box points and
 surface points at t = 0 (against g0) and t = 1 (against g1).
 
-Initialisation. f starts as a SIREN whose first-layer time column is 0, fitted for ``pretrain_steps`` to g0 at
+Exact ends (``config.ends == "exact"``): f = (1 - t) g0 + t g1 + t (1 - t) h (:class:`~drskel.morph.model.EndsJet`),
+so the space-time points carry g0, g1 and their gradients (evaluated once on the pools), there are no end points
+and no Dirichlet/Neumann terms (they vanish identically; their history columns are NaN), and no warm start: h starts
+at 0 (the SIREN initialisation with a zero output layer), f at the linear blend of g0 and g1.
+
+Initialisation (learned ends). f starts as a SIREN whose first-layer time column is 0, fitted for ``pretrain_steps`` to g0 at
 t = 0 (Dirichlet + Neumann on box and surface points; at t = 0 the time column gets no gradient and stays 0), so
 f(x, t) = g0(x) for every t when the morph starts, f(., 0) reproduces g0 (the reference's warm start does not),
 and the time dependence grows from 0. The velocity network starts from the SIREN initialisation with its
@@ -26,11 +31,19 @@ import numpy as np
 from drskel.errors import InputError
 from drskel.morph import losses
 from drskel.morph.config import MorphConfig
-from drskel.morph.model import FieldJet, MorphField, field_spec, velocity, velocity_spec
+from drskel.morph.model import (
+    EndsJet,
+    FieldJet,
+    MorphField,
+    field_spec,
+    velocity,
+    velocity_spec,
+)
 from drskel.morph.shapes import (
     Scaled,
     centroid,
     grid_volume,
+    shape_record,
     surface_points,
     target_volume,
 )
@@ -110,15 +123,17 @@ def match_volumes(g0, g1, tolerance: float = 1e-4, keep_scale: bool = False):
 # ---------------------------------------------------------------------- sample pools
 class Pools(NamedTuple):
     box: np.ndarray          # (P, d) box-and-shell points
-    box_g1: np.ndarray       # g1 there (nise)
+    box_targets: tuple       # per i in (0, 1): (g_i values (P,), gradients (P, d)) there, or None (learned
+    #                          ends: g1 only, for nise)
     near: np.ndarray         # (P, d) points near S0 or S1
-    near_g1: np.ndarray
-    ends: list               # per i in (0, 1): (points (Q, d), g_i values (Q,), g_i gradients (Q, d))
-    surface: list            # per i: (points (S, d), values, gradients) on S_i
+    near_targets: tuple
+    ends: list               # per i in (0, 1): (points (Q, d), g_i values (Q,), g_i gradients (Q, d)); learned ends
+    surface: list            # per i: (points (S, d), values, gradients) on S_i; learned ends
 
 
 def make_pools(g0, g1, config: MorphConfig, size: int | None = None) -> Pools:
-    """Draw the sample pools and evaluate the targets on them once."""
+    """Draw the sample pools and evaluate the targets on them once (with exact ends: both shapes at the
+    space-time points, no end points)."""
     dim = g0.dim
     size = size or (1 << 16 if dim == 2 else 1 << 17)
     rng = np.random.default_rng(config.seed + 7)
@@ -129,6 +144,8 @@ def make_pools(g0, g1, config: MorphConfig, size: int | None = None) -> Pools:
     both = np.concatenate(on)
     near = both[rng.integers(0, len(both), size)] + rng.normal(0.0, config.near_sigma, (size, dim))
     near = np.clip(near, -reach, reach)
+    if config.ends == "exact":
+        return Pools(box, (g0.values(box), g1.values(box)), near, (g0.values(near), g1.values(near)), [], [])
     ends, surface = [], []
     for i, g in enumerate((g0, g1)):
         points = rng.uniform(-1.0, 1.0, (size, dim))
@@ -137,7 +154,7 @@ def make_pools(g0, g1, config: MorphConfig, size: int | None = None) -> Pools:
         points[:near_ends] = np.clip(on[i][rng.integers(0, len(on[i]), near_ends)] + offsets, -1.0, 1.0)
         ends.append((points, *g.values(points)))
         surface.append((on[i], *g.values(on[i])))
-    return Pools(box, g1.values(box)[0], near, g1.values(near)[0], ends, surface)
+    return Pools(box, (None, g1.values(box)), near, (None, g1.values(near)), ends, surface)
 
 
 def _tensor(values):
@@ -148,11 +165,18 @@ def _tensor(values):
 class Batch(NamedTuple):
     x: object       # (N, d) space-time points
     t: object       # (N,)
-    g1: object      # (N,) g1 at x (nise) or None
-    xe: object      # (M, d) end points, t = 0 then t = 1
+    g1: object      # (N,) g1 at x (nise, exact ends) or None
+    xe: object      # (M, d) end points, t = 0 then t = 1 (learned ends)
     te: object      # (M,)
     ge: object      # (M,) g_i there
     grad_ge: list   # d (M,) columns of grad g_i
+    g0: object = None       # (N,) g0 at x (exact ends)
+    grad_g0: list = None    # d (N,) columns of grad g0 at x (exact ends)
+    grad_g1: list = None    # and of grad g1
+
+    def ends_at_x(self):
+        """((g0, grad g0 columns), (g1, grad g1 columns)) at the space-time points (exact ends)."""
+        return (self.g0, self.grad_g0), (self.g1, self.grad_g1)
 
 
 def draw_batch(pools: Pools, config: MorphConfig, rng: np.random.Generator, nise: bool) -> Batch:
@@ -161,7 +185,15 @@ def draw_batch(pools: Pools, config: MorphConfig, rng: np.random.Generator, nise
     near_rows = rng.integers(0, len(pools.near), near_count)
     x = np.concatenate([pools.box[box_rows], pools.near[near_rows]])
     t = rng.uniform(0.0, 1.0, config.batch)
-    g1 = _tensor(np.concatenate([pools.box_g1[box_rows], pools.near_g1[near_rows]])) if nise else None
+
+    def at_x(i, k):  # g_i's values (k = 0) or gradients (k = 1) at x
+        return np.concatenate([pools.box_targets[i][k][box_rows], pools.near_targets[i][k][near_rows]])
+
+    if config.ends == "exact":
+        g0, g1 = _tensor(at_x(0, 0)), _tensor(at_x(1, 0))
+        return Batch(_tensor(x), _tensor(t), g1, None, None, None, None, g0, columns(_tensor(at_x(0, 1))),
+                     columns(_tensor(at_x(1, 1))))
+    g1 = _tensor(at_x(1, 0)) if nise else None
     pts, times, vals, grads = [], [], [], []
     for i in (0, 1):
         for pool, count in ((pools.ends[i], config.batch_ends), (pools.surface[i], config.batch_surface)):
@@ -182,15 +214,17 @@ def morph_loss(config: MorphConfig, dim: int, f_spec, v_spec, f_flat, v_flat, ba
     f_layers = unflatten(f_spec, f_flat)
     v_layers = unflatten(v_spec, v_flat) if v_spec is not None else None
     st = FieldJet(f_spec, f_layers, batch.x, batch.t)
+    exact = config.ends == "exact"
+    if exact:
+        st = EndsJet(st, batch.t, batch.ends_at_x())
     V = velocity(config.method, dim, v_spec, v_layers, batch.x, batch.t, st, config.beta, batch.g1)
-    ends = FieldJet(f_spec, f_layers, batch.xe, batch.te)
-    terms = {
-        "lse": losses.level_set(st.dt, st.grad_columns, V),
-        "dirichlet": losses.dirichlet(ends.value, batch.ge),
-        "neumann": losses.neumann(ends.grad_columns, batch.grad_ge),
-        "eikonal": losses.eikonal(st.grad_columns),
-        "kinetic": losses.kinetic(V),
-    }
+    terms = {"lse": losses.level_set(st.dt, st.grad_columns, V)}
+    if not exact:  # with exact ends f(., i) = g_i: these terms vanish identically
+        ends = FieldJet(f_spec, f_layers, batch.xe, batch.te)
+        terms["dirichlet"] = losses.dirichlet(ends.value, batch.ge)
+        terms["neumann"] = losses.neumann(ends.grad_columns, batch.grad_ge)
+    terms["eikonal"] = losses.eikonal(st.grad_columns)
+    terms["kinetic"] = losses.kinetic(V)
     weights = {"lse": config.w_lse if step is None else config.lse_weight(step), "dirichlet": config.w_dirichlet, "neumann": config.w_neumann,
                "eikonal": config.w_eikonal, "kinetic": config.w_kinetic}
     total = sum(dr.opaque(T, weights[name]) * term for name, term in terms.items())
@@ -252,6 +286,10 @@ def fit_morph(g0, g1, config: MorphConfig, callback: Callable | None = None, res
     dim = g0.dim
     f_spec = field_spec(dim, config.width, config.depth, config.omega0)
     v_spec = velocity_spec(config.method, dim, config.velocity_width, config.velocity_depth, config.velocity_omega0)
+    exact = config.ends == "exact"
+    if exact:  # the shapes are part of f and go into morph.npz: refuse what cannot be stored before training
+        for shape in (g0, g1):
+            shape_record(shape, {}, "check")
     pools = make_pools(g0, g1, config)
     nise = config.method == "nise"
     meta = dict(meta or {})
@@ -262,8 +300,10 @@ def fit_morph(g0, g1, config: MorphConfig, callback: Callable | None = None, res
     pre_seconds = 0.0
     if phase == "pretrain":
         pre_resume = resume
-        f0 = without_time(f_spec, init_params(f_spec, config.seed))
-        if config.pretrain_steps > 0:
+        # exact ends: h starts at 0 (a zero output layer), f at the blend of g0 and g1, no warm start
+        f0 = init_params(f_spec, config.seed, output_scale=0.0) if exact else \
+            without_time(f_spec, init_params(f_spec, config.seed))
+        if config.pretrain_steps > 0 and not exact:
             result = run_adam(
                 {"f": f0},
                 lambda step, params, rng: pretrain_loss(config, f_spec, params["f"], draw_pretrain_batch(pools, config, rng)),
@@ -294,7 +334,8 @@ def fit_morph(g0, g1, config: MorphConfig, callback: Callable | None = None, res
                       losses.TERMS, rng, callback=callback, resume=resume, meta={**meta, "phase": "morph"}, stop=stop,
                       hint=f"lower --lr (now {config.lr}) or check the shapes")
     morph = MorphField(config.method, f_spec, v_spec, result.params["f"],
-                       result.params.get("v", np.zeros(0)), config.beta, target=g1 if nise else None)
+                       result.params.get("v", np.zeros(0)), config.beta, target=g1 if nise or exact else None,
+                       ends=config.ends, source=g0 if exact else None)
     return MorphFit(morph, result.history, result.columns, pre_history, result.seconds, pre_seconds, result.checkpoint)
 
 

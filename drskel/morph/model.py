@@ -12,10 +12,15 @@
 
   In 2D the curl is the rotated gradient of psi, V = (d_y psi, -d_x psi); in 3D the curl of D.
 
+With exact ends (``MorphConfig.ends = "exact"``) f is not the network itself but
+f(x, t) = (1 - t) g0(x) + t g1(x) + t (1 - t) h(x, t), h the space-time SIREN (:class:`EndsJet`): f(., 0) = g0 and
+f(., 1) = g1 by construction (hard boundary conditions).
+
 Everything is plain tensor arithmetic on :class:`drskel.nn.jets.Jet` (one ``dr.backward`` per step).
 A trained morph is a :class:`MorphField`; its time slice :meth:`MorphField.at` is an ordinary
-:class:`~drskel.fields.neural.NeuralField` (the time folded into the first layer's bias), so sampling,
-skeleton extraction and the renderer run on it unchanged.
+:class:`~drskel.fields.neural.NeuralField` (the time folded into the first layer's bias), or with exact ends the
+:class:`~drskel.fields.blend.Blend` of g0, g1 and that slice of h, so sampling, skeleton extraction and the
+renderer run on it unchanged.
 """
 
 from __future__ import annotations
@@ -28,6 +33,7 @@ import drjit as dr
 import numpy as np
 
 from drskel.errors import InputError
+from drskel.fields.blend import weighted_sum
 from drskel.nn import jets
 from drskel.nn.spec import MLPSpec
 from drskel.runtime import backend
@@ -68,6 +74,26 @@ class FieldJet:
         self.grad = self.jet.gradient()
         self.grad_columns = jets.columns(self.grad)
         self.dt = self.jet.extra_derivative(0)
+
+
+def end_weights(t):
+    """The weights of (g0, g1, h) in f = (1 - t) g0 + t g1 + t (1 - t) h (exact ends), numbers or tensors."""
+    return 1.0 - t, t, t * (1.0 - t)
+
+
+class EndsJet:
+    """The jet of f = (1 - t) g0 + t g1 + t (1 - t) h from the network's :class:`FieldJet` ``h`` and the shapes'
+    values and gradient columns at the same N points, ``ends`` = ((g0, [d_i g0]), (g1, [d_i g1])) (constants:
+    no parameter gradient). Same attributes as :class:`FieldJet` but ``grad``:
+    grad f = (1 - t) grad g0 + t grad g1 + t (1 - t) grad h, d_t f = g1 - g0 + (1 - 2t) h + t (1 - t) d_t h."""
+
+    def __init__(self, h: FieldJet, t, ends):
+        (g0, grad0), (g1, grad1) = ends
+        weights = end_weights(t)
+        parts = (g0, g1, h.value)
+        self.value = weighted_sum(weights, parts)
+        self.grad_columns = [weighted_sum(weights, axis) for axis in zip(grad0, grad1, h.grad_columns)]
+        self.dt = weighted_sum((-1.0, 1.0, 1.0 - 2.0 * t), parts) + weights[2] * h.dt
 
 
 def beta(f, c: float):
@@ -156,9 +182,14 @@ class MorphField:
         The frame of the inputs (:meth:`drskel.io.clouds.Normalization.to_dict` of the source and target when
         they came from files).
     target : object or None
-        g1 (nise only: its velocity reads g1), not saved: :func:`load_morph` takes it back as an argument.
+        g1: with learned ends for nise only (its velocity reads g1), not saved (:func:`load_morph` takes it back
+        as an argument); with exact ends part of f, saved (:func:`drskel.morph.shapes.shape_record`).
     meta : dict
         What the run was (volumes, scaling, ...).
+    ends : str
+        ``"learned"`` (f is the network) or ``"exact"`` (f = (1 - t) g0 + t g1 + t (1 - t) h, h the network).
+    source : object or None
+        g0 with exact ends (saved), else None.
     """
 
     method: str
@@ -170,14 +201,24 @@ class MorphField:
     normalization: dict | None = None
     target: object = None
     meta: dict = dataclasses.field(default_factory=dict)
+    ends: str = "learned"
+    source: object = None
+
+    def __post_init__(self):
+        if self.ends == "exact" and (self.source is None or self.target is None):
+            raise InputError("a morph with exact ends needs both shapes (source g0 and target g1)")
 
     @property
     def dim(self) -> int:
         return self.f_spec.in_dim
 
-    def at(self, t: float):
-        """The time slice f(., t) as a :class:`~drskel.fields.neural.NeuralField` (same weights, the time folded
-        into the first bias): it follows the field protocol, so every stage of drskel runs on it."""
+    @property
+    def exact_ends(self) -> bool:
+        return self.ends == "exact"
+
+    def network_at(self, t: float):
+        """The network's time slice as a :class:`~drskel.fields.neural.NeuralField` (same weights, the time
+        folded into the first bias)."""
         from drskel.fields.neural import FieldSpec, NeuralField
 
         spec = self.f_spec
@@ -187,6 +228,16 @@ class MorphField:
         slice_spec = FieldSpec(dim=spec.in_dim, width=spec.width, depth=spec.depth, activation=spec.activation,
                                omega0=spec.omega0)
         return NeuralField(slice_spec, slice_spec.join(named))
+
+    def at(self, t: float):
+        """The time slice f(., t), a field of the protocol (``values``, ``eval_dr``, ``dr_state``), so every stage
+        of drskel runs on it: the network's slice (:meth:`network_at`), or with exact ends the
+        :class:`~drskel.fields.blend.Blend` (1 - t) g0 + t g1 + t (1 - t) h(., t)."""
+        if not self.exact_ends:
+            return self.network_at(t)
+        from drskel.fields.blend import Blend
+
+        return Blend((self.source, self.target, self.network_at(t)), tuple(float(w) for w in end_weights(float(t))))
 
     def _evaluate(self, points: np.ndarray, t, want_velocity: bool):
         points = np.asarray(points, np.float64)
@@ -199,10 +250,18 @@ class MorphField:
         x = T(backend.aligned_copy(points, np.float32))
         tt = T(backend.aligned_copy(times, np.float32))
         f = FieldJet(self.f_spec, jets.unflatten(self.f_spec, flat), x, tt)
-        out = [f.value, f.grad, f.dt]
+        g1 = None
+        if self.exact_ends:  # the shapes per lane (float32, as the network; their values() are float64 numpy)
+            from drskel.fields.analytic import evaluate
+
+            ends = []
+            for shape in (self.source, self.target):
+                u, grad = evaluate(shape, points)
+                ends.append((T(backend.aligned_copy(u, np.float32)), jets.columns(T(backend.aligned_copy(grad, np.float32)))))
+            f, g1 = EndsJet(f, tt, ends), ends[1][0]
+        out = [f.value, f.grad_columns, f.dt]
         if want_velocity:
-            g1 = None
-            if self.method == "nise":
+            if self.method == "nise" and g1 is None:
                 if self.target is None:
                     raise InputError("this nise morph has no target g1 attached (load_morph(path, target=...))")
                 g1 = T(backend.aligned_copy(self.target.values(points)[0], np.float32))
@@ -212,7 +271,8 @@ class MorphField:
             V = velocity(self.method, self.dim, self.v_spec, v_layers, x, tt, f, self.beta, g1)
             out.append(V)
         dr.eval(*out)
-        value, grad, dt = (np.asarray(o.numpy(), np.float64) for o in out[:3])
+        value, dt = (np.asarray(o.numpy(), np.float64) for o in (out[0], out[2]))
+        grad = np.stack([np.asarray(g.numpy(), np.float64) for g in out[1]], axis=1)
         vel = np.stack([np.asarray(v.numpy(), np.float64) for v in out[3]], axis=1) if want_velocity else None
         return value, grad, dt, vel
 
@@ -229,28 +289,42 @@ class MorphField:
                                for s in range(0, len(points), chunk)])
 
     def save(self, path: str | Path) -> None:
-        """Write ``morph.npz``: both networks, their specs, the method, beta, the normalisation and meta."""
+        """Write ``morph.npz``: both networks, their specs, the method, beta, the normalisation and meta; with
+        exact ends also both shapes (:func:`drskel.morph.shapes.shape_record`)."""
         from drskel.io.atomic import atomic_write
 
         meta = {"format": MORPH_FORMAT, "method": self.method, "beta": self.beta,
                 "f_spec": dataclasses.asdict(self.f_spec),
                 "v_spec": None if self.v_spec is None else dataclasses.asdict(self.v_spec),
-                "normalization": self.normalization, "meta": self.meta}
+                "normalization": self.normalization, "meta": self.meta, "ends": self.ends}
+        arrays = {}
+        if self.exact_ends:
+            from drskel.morph.shapes import shape_record
+
+            meta["shapes"] = [shape_record(shape, arrays, f"g{i}") for i, shape in enumerate((self.source, self.target))]
         with atomic_write(path, "wb") as f:
-            np.savez(f, f_params=self.f_params, v_params=self.v_params, meta=np.array(json.dumps(meta, default=float)))
+            np.savez(f, f_params=self.f_params, v_params=self.v_params, meta=np.array(json.dumps(meta, default=float)),
+                     **arrays)
 
 
 def load_morph(path: str | Path, target=None) -> MorphField:
-    """Read a ``morph.npz`` written by :meth:`MorphField.save` (``target``: g1, needed by a nise morph's V)."""
+    """Read a ``morph.npz`` written by :meth:`MorphField.save` (``target``: g1, needed by a nise morph's V when
+    the file does not hold the shapes; with exact ends it holds both and ``target`` is not used)."""
     try:
         with np.load(path, allow_pickle=False) as data:
             meta = json.loads(str(data["meta"]))
             f_params, v_params = np.asarray(data["f_params"], np.float64), np.asarray(data["v_params"], np.float64)
+            arrays = {name: data[name] for name in data.files if name not in ("meta", "f_params", "v_params")}
         if meta.get("format") != MORPH_FORMAT:
             raise KeyError("format")
     except (OSError, KeyError, ValueError, EOFError) as error:
         raise InputError(f"{path}: not a drskel morph file ({type(error).__name__}: {error}); expected morph.npz "
                          "written by python -m drskel.morph") from None
     v_spec = None if meta["v_spec"] is None else MLPSpec(**meta["v_spec"])
+    ends, source = meta.get("ends", "learned"), None
+    if ends == "exact":
+        from drskel.morph.shapes import shape_from_record
+
+        source, target = (shape_from_record(record, arrays) for record in meta["shapes"])
     return MorphField(meta["method"], MLPSpec(**meta["f_spec"]), v_spec, f_params, v_params, meta["beta"],
-                      meta["normalization"], target, meta["meta"])
+                      meta["normalization"], target, meta["meta"], ends, source)

@@ -1,11 +1,15 @@
 """The two shapes of a morph as targets g0, g1: signed distances evaluated in numpy (float64), any kind of field.
 
-A target has ``dim``, ``name``, ``values(points) -> (u, grad)`` ((N,), (N, dim), float64) and ``volume`` (the
-exact volume when known, else None). Wrappers: :class:`AnalyticTarget` (any field of
+A target has ``dim``, ``name``, ``values(points) -> (u, grad)`` ((N,), (N, dim), float64), ``volume`` (the
+exact volume when known, else None) and the per-lane field protocol of :mod:`drskel.fields.analytic`
+(``eval_dr``, ``dr_state``), so that the slice of a morph with exact ends (which contains g0 and g1) is a field
+(:class:`drskel.fields.blend.Blend`). ``values`` is the float64 reference (the fit's samples, the benchmark's
+metrics), ``eval_dr`` the same function per lane (the tests check one against the other). Wrappers: :class:`AnalyticTarget` (any field of
 :mod:`drskel.fields.analytic`, or any object of the field protocol), :class:`FieldTarget` (a fitted
 :class:`~drskel.fields.neural.NeuralField`), and exact SDFs the analytic module lacks: :class:`Ellipse` (2D),
 :class:`OrientedBox` (a rotated square or cube), :class:`Cylinder` (3D, capped), :class:`Polygon` (2D outlines,
 e.g. a font glyph). :class:`Scaled` rescales a target about a point (the volume matching of unequal shapes).
+:func:`shape_record` / :func:`shape_from_record` store a target in a morph file and rebuild it.
 
 :data:`BUILTIN` names the shapes the command line and the benchmark take by name.
 """
@@ -49,6 +53,18 @@ def _checked(points: np.ndarray, dim: int) -> np.ndarray:
     return points
 
 
+def _lane_vector(p, values):
+    """Constants as a per-lane array of ``p``'s type."""
+    return type(p)(*[float(v) for v in values])
+
+
+def _lane_box(p, half_sizes):
+    """The exact SDF of the box |p_i| <= half_i per lane (:class:`drskel.fields.analytic.Box`)."""
+    from drskel.fields.analytic import Box
+
+    return Box((0.0,) * len(half_sizes), tuple(float(h) for h in half_sizes)).eval_dr(p)
+
+
 @dataclasses.dataclass(frozen=True)
 class AnalyticTarget:
     """Any field of the per-lane protocol (``eval_dr``), evaluated in float64 by :func:`drskel.fields.analytic.evaluate`."""
@@ -67,6 +83,13 @@ class AnalyticTarget:
         u, grad = evaluate(self.sdf, _checked(points, self.dim), double=True)
         return np.asarray(u, np.float64), np.asarray(grad, np.float64)
 
+    def eval_dr(self, p):
+        return self.sdf.eval_dr(p)
+
+    def dr_state(self):
+        state = getattr(self.sdf, "dr_state", None)
+        return () if state is None else state()
+
 
 @dataclasses.dataclass(frozen=True)
 class FieldTarget:
@@ -83,6 +106,12 @@ class FieldTarget:
     def values(self, points):
         values = self.field.values(_checked(points, self.dim))
         return values.u, values.grad
+
+    def eval_dr(self, p):
+        return self.field.eval_dr(p)
+
+    def dr_state(self):
+        return self.field.dr_state()
 
 
 @dataclasses.dataclass(frozen=True)
@@ -126,6 +155,38 @@ class Ellipse:
         normal = _normalized(np.stack([closest[:, 0] / a ** 2, closest[:, 1] / b ** 2], axis=1))
         return u, normal * sign
 
+    def eval_dr(self, p):
+        """:meth:`values` per lane (the same Newton iterations from the same starts)."""
+        import drjit as dr
+
+        a, b = (float(v) for v in self.axes)
+        x, y = p[0] - float(self.center[0]), p[1] - float(self.center[1])
+        qx, qy = dr.abs(x), dr.abs(y)
+        best, cx, cy = None, None, None
+        for start in (dr.atan2(a * qy, b * qx), *[0.0 * qx + k * math.pi / 8 for k in range(5)]):
+            theta = start
+            for _ in range(30):
+                s, c = dr.sincos(theta)
+                dx, dy = a * c - qx, b * s - qy
+                g = -a * s * dx + b * c * dy
+                h = (a * s) ** 2 + (b * c) ** 2 - a * c * dx - b * s * dy
+                theta = dr.clip(theta - g / dr.select(h > _TINY, h, 1.0), 0.0, math.pi / 2)
+            s, c = dr.sincos(theta)
+            px, py = a * c, b * s
+            dist = dr.sqrt((qx - px) ** 2 + (qy - py) ** 2)
+            if best is None:
+                best, cx, cy = dist, px, py
+                continue
+            better = dist < best
+            best, cx, cy = dr.select(better, dist, best), dr.select(better, px, cx), dr.select(better, py, cy)
+        inside = (qx / a) ** 2 + (qy / b) ** 2 < 1.0
+        nx, ny = cx / a ** 2, cy / b ** 2
+        norm = dr.maximum(dr.sqrt(nx * nx + ny * ny), _TINY)
+        return dr.select(inside, -best, best), type(p)(dr.select(x < 0, -nx, nx) / norm, dr.select(y < 0, -ny, ny) / norm)
+
+    def dr_state(self):
+        return ()
+
 
 @dataclasses.dataclass(frozen=True)
 class OrientedBox:
@@ -156,6 +217,16 @@ class OrientedBox:
         u, grad = _box_sdf(local, np.asarray(self.half_sizes, np.float64))
         return u, grad @ rotation.T
 
+    def eval_dr(self, p):
+        rotation = self._rotation()
+        offset = [p[i] - float(self.center[i]) for i in range(self.dim)]
+        local = type(p)(*[sum(offset[i] * float(rotation[i, j]) for i in range(self.dim)) for j in range(self.dim)])
+        u, grad = _lane_box(local, self.half_sizes)
+        return u, type(p)(*[sum(grad[j] * float(rotation[i, j]) for j in range(self.dim)) for i in range(self.dim)])
+
+    def dr_state(self):
+        return ()
+
 
 @dataclasses.dataclass(frozen=True)
 class Cylinder:
@@ -177,6 +248,21 @@ class Cylinder:
         u, g = _box_sdf(np.stack([rho, p[:, 2]], axis=1), np.array([self.radius, self.half_height]))
         radial = p[:, :2] / np.maximum(rho, _TINY)[:, None]
         return u, np.concatenate([g[:, :1] * radial, g[:, 1:]], axis=1)
+
+    def eval_dr(self, p):
+        import drjit as dr
+
+        from drskel.runtime import backend
+
+        q = p - _lane_vector(p, self.center)
+        rho = dr.sqrt(q[0] * q[0] + q[1] * q[1])
+        plane = backend.current().array_type(2, dr.type_v(rho) == dr.VarType.Float64)
+        u, g = _lane_box(plane(rho, q[2]), (self.radius, self.half_height))
+        inverse = 1.0 / dr.maximum(rho, _TINY)
+        return u, type(p)(g[0] * q[0] * inverse, g[0] * q[1] * inverse, g[1])
+
+    def dr_state(self):
+        return ()
 
 
 @dataclasses.dataclass(frozen=True)
@@ -221,6 +307,33 @@ class Polygon:
             grad[start:start + len(d)] = sign[:, None] * offset[rows, nearest] / np.maximum(d, _TINY)[:, None]
         return u, grad
 
+    def eval_dr(self, p):
+        """:meth:`values` per lane: one pass over the segments (the nearest one, the even-odd crossings)."""
+        import drjit as dr
+
+        x, y = p[0], p[1]
+        best, ox, oy, inside = None, None, None, None
+        for contour in self.contours:
+            contour = np.asarray(contour, np.float64)
+            for (ax, ay), (bx, by) in zip(contour.tolist(), np.roll(contour, -1, axis=0).tolist()):
+                abx, aby = bx - ax, by - ay
+                w = dr.clip(((x - ax) * abx + (y - ay) * aby) / max(abx * abx + aby * aby, _TINY), 0.0, 1.0)
+                dx, dy = x - (ax + w * abx), y - (ay + w * aby)
+                dist = dr.sqrt(dx * dx + dy * dy)
+                crossing = ((y < ay) != (y < by)) & (x < ax + (y - ay) / (by - ay) * abx) if by != ay else None
+                if best is None:
+                    best, ox, oy, inside = dist, dx, dy, crossing if crossing is not None else dr.mask_t(x)(False)
+                    continue
+                closer = dist < best
+                best, ox, oy = dr.select(closer, dist, best), dr.select(closer, dx, ox), dr.select(closer, dy, oy)
+                if crossing is not None:
+                    inside = inside ^ crossing
+        scale = dr.select(inside, -1.0, 1.0) / dr.maximum(best, _TINY)
+        return dr.select(inside, -best, best), type(p)(ox * scale, oy * scale)
+
+    def dr_state(self):
+        return ()
+
 
 @dataclasses.dataclass(frozen=True)
 class Scaled:
@@ -247,6 +360,14 @@ class Scaled:
         c = np.asarray(self.center, np.float64)
         u, grad = self.target.values(c + (_checked(points, self.dim) - c) / self.factor)
         return self.factor * u, grad
+
+    def eval_dr(self, p):
+        c = _lane_vector(p, self.center)
+        u, grad = self.target.eval_dr(c + (p - c) / float(self.factor))
+        return float(self.factor) * u, grad
+
+    def dr_state(self):
+        return self.target.dr_state()
 
 
 # ---------------------------------------------------------------------- grids, volumes, surface points
@@ -354,3 +475,58 @@ def builtin(name: str):
     if name not in BUILTIN:
         raise InputError(f"unknown built-in shape {name!r}; expected one of {', '.join(BUILTIN)}")
     return BUILTIN[name]()
+
+
+# ---------------------------------------------------------------------- storing a target
+def _storable_kinds() -> dict:
+    from drskel.fields import analytic
+
+    kinds = (AnalyticTarget, FieldTarget, Ellipse, OrientedBox, Cylinder, Polygon, Scaled, analytic.Sphere,
+             analytic.Box, analytic.RoundCone, analytic.SweptTriangle, analytic.Torus, analytic.Annulus, analytic.Union)
+    return {kind.__name__: kind for kind in kinds}
+
+
+def shape_record(shape, arrays: dict, key: str) -> dict:
+    """A JSON description of a target (or of an analytic field, a fitted NeuralField) from which
+    :func:`shape_from_record` rebuilds it: its class and constructor fields, recursively; a network's parameters
+    go into ``arrays`` under a name starting with ``key``. Raises :class:`InputError` for what cannot be stored."""
+    from drskel.fields.neural import NeuralField
+
+    if isinstance(shape, NeuralField):
+        arrays[f"{key}_params"] = np.asarray(shape.params, np.float64)
+        return {"kind": "NeuralField", "spec": dataclasses.asdict(shape.spec), "params": f"{key}_params",
+                "normalization": None if shape.normalization is None else shape.normalization.to_dict()}
+    kind = type(shape).__name__
+    if not dataclasses.is_dataclass(shape) or _storable_kinds().get(kind) is not type(shape):
+        raise InputError(f"{getattr(shape, 'name', kind)}: a {kind} cannot be stored in morph.npz (storable: "
+                         f"{', '.join(_storable_kinds())}, NeuralField)")
+
+    def encode(value, where):
+        if isinstance(value, NeuralField) or dataclasses.is_dataclass(value):
+            return shape_record(value, arrays, where)
+        if isinstance(value, (tuple, list, np.ndarray)):
+            return [encode(v, f"{where}_{k}") for k, v in enumerate(value)]
+        return value.item() if isinstance(value, np.generic) else value
+
+    return {"kind": kind, "fields": {f.name: encode(getattr(shape, f.name), f"{key}_{f.name}")
+                                     for f in dataclasses.fields(shape) if f.init}}
+
+
+def shape_from_record(record: dict, arrays) -> object:
+    """The target :func:`shape_record` described (``arrays``: the file's arrays)."""
+    from drskel.fields.neural import FieldSpec, NeuralField
+    from drskel.io.clouds import Normalization
+
+    if record["kind"] == "NeuralField":
+        norm = record["normalization"]
+        return NeuralField(FieldSpec(**record["spec"]), np.asarray(arrays[record["params"]], np.float64),
+                           None if norm is None else Normalization.from_dict(norm))
+
+    def decode(value):
+        if isinstance(value, dict):
+            return shape_from_record(value, arrays)
+        if isinstance(value, list):
+            return tuple(decode(v) for v in value)
+        return value
+
+    return _storable_kinds()[record["kind"]](**{name: decode(v) for name, v in record["fields"].items()})
