@@ -327,7 +327,7 @@ def write(out: Path, rows, curves) -> None:
 
     fig, ax = plt.subplots(figsize=(6, 3.5))
     for (pair, method), ratios in curves.items():
-        ax.plot(np.linspace(0, 1, len(ratios)), ratios, "-" if method == "adaptive" else "--", label=f"{pair} {method}")
+        ax.plot(np.linspace(0, 1, len(ratios)), ratios, "-" if method.startswith("adaptive") else "--", label=f"{pair} {method}")
     ax.axhspan(0.995, 1.005, color="#dddddd", label="±0.5 %")
     ax.set_xlabel("t")
     ax.set_ylabel("V(t) / V*")

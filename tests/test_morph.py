@@ -36,7 +36,7 @@ from tests.fd import (
 )
 
 METHODS = ("adaptive", "divfree", "free")
-EXACT_AREA = 0.03  # the short exact-ends morph's area tolerance (measured: see its test)
+EXACT_AREA = 0.01  # the short exact-ends morph's area tolerance (measured 0.9988-1.0008 of the exact area)
 
 
 def nets(method, dim, seed=0):
@@ -388,8 +388,9 @@ def test_exact_ends_morph_file_round_trip(tmp_path):
 
 
 def test_short_exact_ends_morph_keeps_its_area(tmp_path):
-    """The short morph of the test below with exact ends (no warm start): the area within {EXACT_AREA} at every
-    frame; the ends are the shapes; it moves; morph.npz alone rebuilds it."""
+    """The short morph of the test below with exact ends (no warm start, ~20 s): the area within EXACT_AREA (1 %)
+    of the exact one at every frame (measured 0.9988-1.0008 on an AMD EPYC, one thread); it moves; morph.npz
+    alone rebuilds it; every frame's skeleton is extracted from the Blend."""
     from drskel.morph.api import morph
     from drskel.morph.shapes import grid_points
 
