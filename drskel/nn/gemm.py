@@ -88,9 +88,9 @@ def _dr_workers_parked():
     A worker polls for new work some 500 000 times (tens of milliseconds) after each kernel before it sleeps,
     and drskel's GEMMs follow kernels at once: on two cores the polling worker took a core from the BLAS blocks
     (and slowed a product run whole on the other core), so that a 2-thread step's products ran no faster than on
-    one thread. Stopping and restarting it costs ~50 microseconds (8 ms of a 16k-point 2-thread step's ~160 products,
-    measured on an AMD EPYC); the inputs are evaluated by then, so no
-    kernel is in flight. Results do not change. Dr.Jit's thread count is global: one fit per process at a time.
+    one thread. Stopping and restarting it costs ~50 microseconds (8 ms of a 16k-point 2-thread step's 164
+    products, measured on an AMD EPYC); the inputs are evaluated by then, so no kernel is in flight. Results do
+    not change. Dr.Jit's thread count is global: one fit per process at a time.
     """
     threads = dr.thread_count()
     if threads <= 1:  # no worker: the calling thread runs the kernels
