@@ -14,7 +14,7 @@ from __future__ import annotations
 import numpy as np
 
 from drskel.errors import InputError
-from drskel.skeleton.curves import SHEET_GROWTH, triangle_flatness
+from drskel.skeleton.curves import growth_flatness, triangle_flatness
 from drskel.skeleton.meshing import SkeletalMesh, prune_ends
 from drskel.skeleton.selection import coverage_matrix
 from drskel.skeleton.topology import triangle_sides, unique_edges
@@ -143,7 +143,6 @@ def extend_ends(mesh: SkeletalMesh, points, radii, delta: float) -> tuple[Skelet
                         edges=np.sort(np.asarray(edges, dtype=np.int64), axis=1), triangles=mesh.triangles), added
 
 
-
 #: A sheet's border vertex is extended only towards candidates within this slope of the sheet's plane (the
 #: offset's height over the plane at most this fraction of its run along the outward direction).
 SHEET_SLOPE = 0.5
@@ -162,7 +161,7 @@ def extend_sheets(mesh: SkeletalMesh, points, radii, samples, normals, delta: fl
     triangles ``a b b'`` and ``a b' a'`` (one of them when one end moved): a strip along the border, so the
     Betti numbers do not change. A side's collar that the curve skeleton would collapse as tube triangles
     (:func:`drskel.skeleton.curves.collapse_tubes` at ``flatness``: a sheet grows only through
-    :data:`~drskel.skeleton.curves.SHEET_GROWTH`) is not added -- at a round corner it would leave a spur --
+    :func:`~drskel.skeleton.curves.growth_flatness`) is not added -- at a round corner it would leave a spur --
     nor the new vertices left in none; such a vertex ``v`` (a sheet's corner, mostly) is moved to ``v'``
     instead, where the triangles it is in stay sheets.
 
@@ -256,7 +255,7 @@ def extend_sheets(mesh: SkeletalMesh, points, radii, samples, normals, delta: fl
     collar, unit = np.sort(np.asarray(collar, dtype=np.int64), axis=1), np.asarray(unit)
     grown = SkeletalMesh(np.vstack([vertices, new_vertices]), np.concatenate([mesh.radii, new_radii]),
                          mesh.edges, collar)
-    threshold = min(SHEET_GROWTH, flatness)
+    threshold = growth_flatness(flatness)
     # Whole units only: a side's second triangle alone would hang from a vertex and, with its neighbour's,
     # close a loop round the missing first one.
     failed = np.zeros(len(border_sides), dtype=bool)
@@ -286,6 +285,7 @@ def extend_sheets(mesh: SkeletalMesh, points, radii, samples, normals, delta: fl
                         radii=np.concatenate([radii_kept, grown.radii[used]]),
                         edges=unique_edges(np.vstack([mesh.edges, triangle_sides(collar)])),
                         triangles=np.vstack([mesh.triangles, collar])), len(used) + len(corners)
+
 
 #: Vertices of each branch, after the junction, through which its axis line is fitted.
 #: Two, measured on the tuning shapes' fits (Y0, T0, X0 clean, Y0 noise; skeleton HD / D): 0.0063, 0.0101,
@@ -318,7 +318,10 @@ def _branch_line(vertices: np.ndarray, neighbours: list, junction: int, first: i
 
 
 def _meeting_point(lines: list, dim: int):
-    """The point nearest all ``lines`` (least squares) and its RMS distance to them; None when they are parallel."""
+    """The point nearest all ``lines`` (least squares) and its RMS distance to them; None for fewer than three
+    lines or parallel ones."""
+    if len(lines) < 3:
+        return None
     eye = np.eye(dim)
     normal = sum(eye - np.outer(d, d) for _, d in lines)
     right = sum((eye - np.outer(d, d)) @ p for p, d in lines)
@@ -382,7 +385,7 @@ def center_junctions(mesh: SkeletalMesh, points, radii) -> tuple[SkeletalMesh, i
         if a in done or b in done:
             continue
         lines = arm_lines(a, skip=b) + arm_lines(b, skip=a)
-        met = _meeting_point(lines, mesh.dim) if len(lines) >= 3 else None
+        met = _meeting_point(lines, mesh.dim)
         if met is None:
             continue
         centre, miss = met
@@ -397,7 +400,7 @@ def center_junctions(mesh: SkeletalMesh, points, radii) -> tuple[SkeletalMesh, i
         if vertex in done or not junction(vertex):
             continue
         lines = arm_lines(vertex)
-        met = _meeting_point(lines, mesh.dim) if len(lines) >= 3 else None
+        met = _meeting_point(lines, mesh.dim)
         if met is None:
             continue
         centre, miss = met

@@ -108,6 +108,11 @@ def triangle_flatness(mesh: SkeletalMesh, samples, normals, delta: float) -> np.
     return np.where((area2 > 1e-12) & (count > 0), flat, 0.0)
 
 
+
+def growth_flatness(flatness: float) -> float:
+    """The flatness from which a triangle beside a sheet joins it in :func:`collapse_tubes` at ``flatness``."""
+    return min(SHEET_GROWTH, flatness)
+
 def _break_small_cycles(vertices: np.ndarray, radii: np.ndarray, edges: np.ndarray,
                         protected: set) -> np.ndarray:
     """Remove, per cycle bounding no hole (its centroid inside one of its balls), its longest free edge."""
@@ -172,7 +177,7 @@ def collapse_tubes(mesh: SkeletalMesh, samples, normals, delta: float,
     if len(mesh.triangles) == 0:
         return mesh, 0
     flat = triangle_flatness(mesh, samples, normals, delta)
-    sheet = _grown_sheets(mesh.triangles, flat >= flatness, flat >= min(SHEET_GROWTH, flatness))
+    sheet = _grown_sheets(mesh.triangles, flat >= flatness, flat >= growth_flatness(flatness))
     kept, tubes = mesh.triangles[sheet], mesh.triangles[~sheet]
     edges = _unique_edges(np.vstack([mesh.edges, _sides(mesh.triangles)]))
     present = set(map(tuple, edges.tolist()))
