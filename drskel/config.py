@@ -84,6 +84,8 @@ FIT_PRESETS: dict[str, dict] = {
     "paper": dict(steps=1000, batch_surface=25_000, batch_box=25_000, learning_points=10_000, lr=1e-4, lr_final=1e-5),
     # 2D glyphs and planar shapes, the default for 2D input (how it was chosen: docs/method.md, "Why the presets")
     "glyph": dict(steps=300, batch_surface=1024, batch_box=1024, learning_points=500),
+    # 3D tubes, junctions and slabs: the fast fit; its skeleton adds the 3D clean-up (SKELETON_PRESETS)
+    "branching": {},
 }
 
 
@@ -202,6 +204,10 @@ SKELETON_PRESETS: dict[str, dict] = {
     # thin strokes, historical glyphs' cracks, eroded hairlines, cut stroke ends (why: docs/method.md, "Why the presets")
     "glyph": dict(samples=2000, delta_fraction=0.015, closing=0.03, connect=True, prune_angle=150.0,
                   support_distance=0.05),
+    # fast plus the 3D clean-up of branching shapes: tube triangles collapsed, junctions centred and merged, tube
+    # ends and sheet borders extended (why: docs/branching_notes.md)
+    "branching": dict(medial_angle=150.0, collapse_tubes=0.75, center_junctions=True, extend_ends=True,
+                      extend_sheets=True),
 }
 
 

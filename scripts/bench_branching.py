@@ -41,7 +41,8 @@ skeleton's branches and end points against the truth's (both counted by
 :func:`drskel.skeleton.curves.graph_counts`: junction clusters and sheets are one node each); and the
 triangles lying on tubes (a triangle whose centroid is nearer a truth edge than any truth triangle), in the
 final skeleton and in the curve skeleton. Seeds 0-4 are the tuning seeds, 5-14 the held-out ones, reported
-apart. Each post-processing time is the skeleton stage's wall time on 1 Dr.Jit thread.
+apart; the X's of seeds 15, 16, 17, 22 and 23 (six and five arms, which seeds 0-4 lack) were added to the tuning
+set (:data:`EXTRA_TUNING`). Each post-processing time is the skeleton stage's wall time on 1 Dr.Jit thread.
 """
 
 from __future__ import annotations
@@ -56,9 +57,14 @@ from pathlib import Path
 import numpy as np
 import tables
 
+from drskel.config import SKELETON_PRESETS
+
 FAMILIES = ("Y", "T", "X", "bump", "slab", "loops")
 CONDITIONS = ("clean", "noise", "crop", "sub25")
 TUNING, HELD_OUT = tuple(range(5)), tuple(range(5, 15))
+#: Six- and five-arm X's added to the tuning set (seeds 0-4 hold only four- and five-arm ones) when the held-out
+#: table showed six-arm junctions split over three or more balls (docs/branching_notes.md, third pass).
+EXTRA_TUNING = {"X": (15, 16, 17, 22, 23)}
 COUNT = 10_000
 SHELL = 0.03
 NOISE = 0.01  # x D
@@ -279,7 +285,8 @@ class Method:
 #: then what was kept (``final``); see docs/branching.md for what each did. ``connect`` (the 3D joining of
 #: split pieces) is not in the list: on the tuning shapes' clean fits it changed nothing (no skeleton was
 #: split) and cost 2-85 s per shape.
-FINAL = dict(collapse_tubes=0.75, center_junctions=True, extend_ends=True, extend_sheets=True)
+FINAL = {key: value for key, value in SKELETON_PRESETS["branching"].items()
+         if SKELETON_PRESETS["fast"].get(key) != value}  # the `branching` preset's clean-up
 METHODS = (
     Method("before", {}),
     Method("collapse", dict(collapse_tubes=0.75)),
@@ -415,13 +422,12 @@ def _worst(values) -> float | None:
     return float(max(values)) if values else None
 
 
-def summary_rows(records: list[dict], seeds, conditions, methods) -> list[list]:
+def summary_rows(records: list[dict], conditions, methods) -> list[list]:
     """Per (condition, method): means and worst of the HDs, counts right, triangles on tubes, post time."""
     out = []
     for name in conditions:
         for method in methods:
-            rs = [r for r in records if r["condition"] == name and r["method"] == method and r["seed"] in seeds
-                  and not r.get("error")]
+            rs = [r for r in records if r["condition"] == name and r["method"] == method and not r.get("error")]
             if not rs:
                 continue
             counted = [r for r in rs if r.get("curve_branches") is not None]
@@ -447,11 +453,15 @@ def report(records: list[dict], header_note: str) -> str:
     methods = list(dict.fromkeys(r["method"] for r in records))
     conditions = [c for c in CONDITIONS if any(r["condition"] == c for r in records)]
     out = ["# Branching shapes: 3D skeletons against exact ones (`scripts/bench_branching.py`)\n", header_note, ""]
-    for label, seeds in (("Tuning seeds (0-4)", TUNING), ("Held-out seeds (5-14)", HELD_OUT)):
-        rows = summary_rows(records, seeds, conditions, methods)
+    extra = {(family, seed) for family, seeds in EXTRA_TUNING.items() for seed in seeds}
+    tuning = [r for r in records if r["seed"] in TUNING or (r["family"], r["seed"]) in extra]
+    held_out = [r for r in records if r["seed"] in HELD_OUT]
+    extra_label = ", ".join(f"{family} {', '.join(map(str, seeds))}" for family, seeds in EXTRA_TUNING.items())
+    for label, chosen in ((f"Tuning seeds (0-4; {extra_label})", tuning), ("Held-out seeds (5-14)", held_out)):
+        rows = summary_rows(chosen, conditions, methods)
         if not rows:
             continue
-        ran = sorted({(r["family"], r["seed"]) for r in records if r["seed"] in seeds})
+        ran = sorted({(r["family"], r["seed"]) for r in chosen})
         out += [f"## {label}\n", f"Instances: {', '.join(f'{f}{s}' for f, s in ran)}. All distances / the "
                 "bounding-box diagonal. *fwd*: the skeleton's farthest point from the truth; *bwd*: the truth's "
                 "farthest point from the skeleton. Counts right: the curve skeleton's branches and ends equal the "

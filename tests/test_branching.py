@@ -333,13 +333,72 @@ def test_a_junction_split_in_two_is_merged_where_its_arms_meet():
     assert graph_counts(merged) == {"branches": 4, "junctions": 1, "ends": 4, "sheets": 0}
 
 
+def test_a_junction_split_over_four_balls_becomes_the_widest_candidate():
+    # Six arms (+-x, +-y, +-z) whose junction the cover split over four balls in a small loop (as on X7).
+    corners = np.array([[0.05, 0.05, 0], [-0.05, 0.05, 0], [-0.05, -0.05, 0], [0.05, -0.05, 0]])
+    ends = {0: ([0.6, 0, 0], [0, 0, 0.6]), 1: ([0, 0.6, 0],), 2: ([-0.6, 0, 0], [0, 0, -0.6]), 3: ([0, -0.6, 0],)}
+    vertices, edges = list(corners), [(0, 1), (1, 2), (2, 3), (0, 3)]
+    for start, targets in ends.items():
+        for end in targets:
+            arm = np.linspace([0.0, 0, 0], end, 4)[1:]
+            first = len(vertices)
+            vertices += list(arm)
+            edges += [(start, first), (first, first + 1), (first + 1, first + 2)]
+    vertices = np.array(vertices)
+    mesh = SkeletalMesh(vertices, np.full(len(vertices), 0.1), np.sort(np.array(edges), axis=1), np.zeros((0, 3), int))
+    candidates = np.vstack([[[0.0, 0.0, 0.0]], corners, vertices[4:]])
+    radii = np.r_[0.15, np.full(len(candidates) - 1, 0.1)]
+    merged, count = center_junctions(mesh, candidates, radii)
+    assert count == 1 and len(merged.vertices) == len(vertices) - 3
+    np.testing.assert_array_equal(merged.vertices[0], 0.0)
+    assert merged.radii[0] == 0.15 and np.bincount(merged.edges.ravel())[0] == 6
+    assert metrics.betti_numbers(len(merged.vertices), merged.edges, merged.triangles) == (1, 0)
+    assert graph_counts(merged) == {"branches": 6, "junctions": 1, "ends": 6, "sheets": 0}
+    # The same junctions spread 0.5 apart: the widest candidate reaches not all of them, they stay.
+    spread = SkeletalMesh(vertices * np.r_[np.full(4, 5.0), np.ones(len(vertices) - 4)][:, None], mesh.radii,
+                          mesh.edges, mesh.triangles)
+    assert len(center_junctions(spread, candidates, radii)[0].vertices) == len(vertices)
+
+
+def test_a_split_pair_whose_arms_miss_each_other_becomes_the_widest_candidate():
+    # The split X with the -x / -y arms lifted 0.1 in z: their lines no longer meet the others'.
+    mesh = split_x(0.05)
+    lifted = mesh.vertices.copy()
+    lifted[8:, 2] += 0.1
+    mesh = SkeletalMesh(lifted, mesh.radii, mesh.edges, mesh.triangles)
+    candidates, radii = np.array([[0.0, 0.0, 0.05], [0.05, 0, 0], [-0.05, 0, 0]]), np.array([0.16, 0.12, 0.12])
+    merged, count = center_junctions(mesh, candidates, radii)
+    assert count == 1 and len(merged.vertices) == len(lifted) - 1
+    np.testing.assert_array_equal(merged.vertices[0], [0.0, 0.0, 0.05])
+    assert graph_counts(merged) == {"branches": 4, "junctions": 1, "ends": 4, "sheets": 0}
+    # Balls 0.2 apart, of radius 0.11, and no wider candidate between them (two rings' junctions across a
+    # short connector): neither ball reaches the other closely enough, they stay.
+    far = lifted.copy()
+    far[0, 0], far[1, 0] = 0.1, -0.1
+    apart = SkeletalMesh(far, np.full(len(far), 0.11), mesh.edges, mesh.triangles)
+    kept, _ = center_junctions(apart, far[:2], np.array([0.11, 0.11]))
+    assert len(kept.vertices) == len(far)
+
+
+def test_the_branching_preset_is_fast_with_the_3d_clean_up():
+    import dataclasses
+
+    from drskel.config import preset, skeleton_preset
+
+    assert preset("branching") == preset("fast")
+    assert skeleton_preset("branching") == dataclasses.replace(
+        skeleton_preset("fast"), collapse_tubes=0.75, center_junctions=True, extend_ends=True, extend_sheets=True)
+    assert skeleton_preset("fast", **bench.FINAL) == skeleton_preset("branching")  # the benchmark's *final*
+
+
 def test_two_real_junctions_a_tube_apart_stay_apart():
-    # An H: the arms of each junction run along y, so their lines meet at no common point.
+    # An H: the arms of each junction run along y, so their lines meet at no common point; the balls overlap
+    # (a crossbar 0.3 long of radius 0.17, as two rings' junctions across a short connector).
     vertices = np.array([[0.15, 0, 0], [-0.15, 0, 0], [0.15, 0.3, 0], [0.15, -0.3, 0], [-0.15, 0.3, 0],
                          [-0.15, -0.3, 0]], float)
     edges = np.array([(0, 1), (0, 2), (0, 3), (1, 4), (1, 5)])
-    mesh = SkeletalMesh(vertices, np.full(6, 0.2), np.sort(edges, axis=1), np.zeros((0, 3), int))
-    kept, _ = center_junctions(mesh, vertices, np.full(6, 0.2))
+    mesh = SkeletalMesh(vertices, np.full(6, 0.17), np.sort(edges, axis=1), np.zeros((0, 3), int))
+    kept, _ = center_junctions(mesh, vertices, np.full(6, 0.17))
     assert len(kept.vertices) == 6 and graph_counts(kept)["junctions"] == 2
     # The split X's arms, but balls that do not overlap (a tube between them): left apart.
     apart = split_x(0.05)

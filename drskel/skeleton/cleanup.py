@@ -332,8 +332,57 @@ def _meeting_point(lines: list, dim: int):
     return centre, miss
 
 
+#: The ball that replaces a split junction must reach each member's ball: their centres closer than this times
+#: the sum of their radii. For three or more junction balls joined by edges, 1 (the balls meet): X7 clean's
+#: four balls reach 0.87-0.90. For a pair, whose arms' lines do not meet, 0.75: noisy X1, X5, X8 reach
+#: 0.56-0.58, and two rings' junctions across a short connector (noisy loops8) 0.94.
+CLUSTER_REACH, PAIR_REACH = 1.0, 0.75
+
+
+def _junction_clusters(neighbours: list, junction) -> list[list[int]]:
+    """The connected sets of three or more junctions joined by edges (each sorted)."""
+    seen, clusters = set(), []
+    for start in range(len(neighbours)):
+        if start in seen or not junction(start):
+            continue
+        cluster, stack = [], [start]
+        seen.add(start)
+        while stack:
+            vertex = stack.pop()
+            cluster.append(vertex)
+            for other in neighbours[vertex]:
+                if other not in seen and junction(other):
+                    seen.add(other)
+                    stack.append(other)
+        if len(cluster) >= 3:
+            clusters.append(sorted(cluster))
+    return clusters
+
+
+def _cluster_ball(cluster: list[int], mesh: SkeletalMesh, neighbours: list, points: np.ndarray,
+                  radii: np.ndarray, reach: float):
+    """(centre, radius) of the one ball that replaces a split junction's ``cluster``, or None to keep it.
+
+    The largest candidate within the cluster's balls: a junction of many arms is where the shape is widest. Kept
+    apart when an arm vertex is joined to two members (a loop through it, not a split) or when the chosen
+    ball does not ``reach`` every member's ball (distance below ``reach`` times the sum of the radii).
+    """
+    members = set(cluster)
+    arms = [other for vertex in cluster for other in neighbours[vertex] if other not in members]
+    if len(arms) != len(set(arms)) or len(arms) < 3:
+        return None
+    centres, member_radii = mesh.vertices[cluster], mesh.radii[cluster]
+    distance = np.linalg.norm(points[:, None, :] - centres[None], axis=2)
+    inside = np.flatnonzero((distance < member_radii).any(axis=1))
+    if len(inside) == 0:
+        return None
+    best = inside[np.argmax(radii[inside])]
+    near = np.linalg.norm(centres - points[best], axis=1) < reach * (member_radii + radii[best])
+    return (points[best].copy(), radii[best]) if near.all() else None
+
+
 def center_junctions(mesh: SkeletalMesh, points, radii) -> tuple[SkeletalMesh, int]:
-    """Move each junction ball to where its branches' axes meet; merge a junction split in two.
+    """Move each junction ball to where its branches' axes meet; merge a junction split over several balls.
 
     The minimal cover is content with any ball that covers a junction's samples, often one off-centre towards
     an arm, and the branches then meet away from the true junction. For a junction -- a vertex of degree >= 3
@@ -342,16 +391,22 @@ def center_junctions(mesh: SkeletalMesh, points, radii) -> tuple[SkeletalMesh, i
     the junction's ball and the lines pass within ``MEET`` times its radius of it (RMS); its radius becomes
     that of the candidate nearest the new centre.
 
-    A junction of four or more arms is often covered by two junction balls joined by an edge, each taking
-    some of the arms (a short spurious branch between them). Two junctions joined by an edge, sharing no
-    neighbour, whose balls overlap and whose arms' lines all meet (the same test, pooled, within either ball)
-    are merged first into one ball at that point. Two real junctions a tube apart keep it: their balls do not
-    overlap (a ring's junction with a connector to the next ring), or their arms' lines meet at two points.
+    A junction of four or more arms is often covered by several junction balls joined by edges, each taking
+    some of the arms (short spurious branches, even a small loop, between them). They are merged first:
+
+    * three or more junctions joined by edges become the widest candidate within their balls (a junction of
+      many arms is where the shape is widest), if it reaches each of their balls (:data:`CLUSTER_REACH`);
+    * two junctions joined by an edge, sharing no neighbour, whose balls overlap, become the point where their
+      arms' lines meet (the same test, pooled, within either ball) or else, if those lines do not meet, the
+      widest candidate within their balls when it reaches both closely (:data:`PAIR_REACH`).
+
+    Two real junctions a tube apart keep it: their balls do not overlap or barely (a ring's junction with a
+    connector to the next ring), and their arms' lines meet at two points.
 
     Returns
     -------
     (SkeletalMesh, int)
-        The mesh (junction centres and radii moved; a merged pair's second ball removed, its edges moved to
+        The mesh (junction centres and radii moved; a merged set's other balls removed, their edges moved to
         the first) and the number of junctions moved or merged.
     """
     from scipy.spatial import cKDTree
@@ -378,24 +433,32 @@ def center_junctions(mesh: SkeletalMesh, points, radii) -> tuple[SkeletalMesh, i
                 and (line := _branch_line(mesh.vertices, neighbours, vertex, first)) is not None]
 
     done, merged_into, moved = set(), {}, 0
-    pairs = [(a, b) for a, b in mesh.edges.tolist() if junction(a) and junction(b)
+
+    def merge(members: list[int], centre: np.ndarray, radius: float) -> None:
+        nonlocal moved
+        vertices[members[0]], radii_out[members[0]] = centre, radius
+        merged_into.update((v, members[0]) for v in members[1:])
+        done.update(members)
+        moved += 1
+
+    for cluster in _junction_clusters(neighbours, junction):
+        if (target := _cluster_ball(cluster, mesh, neighbours, points, radii, CLUSTER_REACH)) is not None:
+            merge(cluster, *target)
+    pairs = [(a, b) for a, b in mesh.edges.tolist() if junction(a) and junction(b) and a not in done
              and not set(neighbours[a]) & set(neighbours[b])
              and np.linalg.norm(mesh.vertices[a] - mesh.vertices[b]) < mesh.radii[a] + mesh.radii[b]]
     for a, b in sorted(pairs, key=lambda e: np.linalg.norm(mesh.vertices[e[0]] - mesh.vertices[e[1]])):
-        if a in done or b in done:
-            continue
-        lines = arm_lines(a, skip=b) + arm_lines(b, skip=a)
-        met = _meeting_point(lines, mesh.dim)
-        if met is None:
+        if a in done or b in done or (met := _meeting_point(arm_lines(a, skip=b) + arm_lines(b, skip=a),
+                                                            mesh.dim)) is None:
             continue
         centre, miss = met
         inside = min(np.linalg.norm(centre - mesh.vertices[v]) - mesh.radii[v] for v in (a, b)) <= 0
-        if not inside or miss > MEET * max(mesh.radii[a], mesh.radii[b]):
-            continue
-        vertices[a], radii_out[a] = centre, radii[tree.query(centre)[1]]
-        merged_into[b] = a
-        done.update((a, b))
-        moved += 1
+        if inside and miss <= MEET * max(mesh.radii[a], mesh.radii[b]):
+            merge([a, b], centre, radii[tree.query(centre)[1]])
+    for a, b in pairs:  # the pairs whose arms' lines do not meet: the widest candidate, if it reaches both
+        if a not in done and b not in done and (
+                target := _cluster_ball([a, b], mesh, neighbours, points, radii, PAIR_REACH)) is not None:
+            merge([a, b], *target)
     for vertex in range(n):
         if vertex in done or not junction(vertex):
             continue
