@@ -138,7 +138,7 @@ def sample_sweep(meter: Meter, sizes, field_steps: int, folder: Path) -> None:
     from drskel.skeleton.samples import sample_surface
 
     unit, _ = normalize(torus_cloud(count=10_000, seed=0), 0.8)
-    field = fit_field(unit, preset("fast", steps=field_steps)).field
+    field = fit_field(unit, preset("fast", steps=field_steps)).finished_field()
     # The first skeleton in a process traces (and may compile) its kernels: once, not timed.
     extract_skeleton(field, skeleton_preset("fast", samples=min(sizes), repulsion_iterations=2))
     for size in sizes:

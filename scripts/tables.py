@@ -252,10 +252,11 @@ def cached_fit(fields: Path | None, table: str, row: Row, unit_cloud, fit_config
                 seconds = float(json.loads(str(data["meta"]))["fit_seconds"])
             return load_field(path), seconds, True
     fit = fit_field(unit_cloud, fit_config, normalization)
+    field = fit.finished_field()  # an interrupted fit is not cached as a finished one
     if path is not None:
         path.parent.mkdir(parents=True, exist_ok=True)
-        fit.field.save(path, extra={"fit_seconds": fit.seconds})
-    return fit.field, fit.seconds, False
+        field.save(path, extra={"fit_seconds": fit.seconds})
+    return field, fit.seconds, False
 
 
 def _render(path: Path, field, skeleton, unit_cloud) -> None:

@@ -2,6 +2,8 @@
 
 import os
 import signal
+import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -60,6 +62,28 @@ def test_interrupt_then_resume_equals_an_uninterrupted_fit(torus, tmp_path):
     straight = fit_field(cloud, config)
     np.testing.assert_array_equal(resumed.field.params, straight.field.params)
     np.testing.assert_array_equal(resumed.history, straight.history)
+    # A caller that keeps no checkpoint (a fit cache, a benchmark) must not take it for a finished fit.
+    with pytest.raises(KeyboardInterrupt, match="before step 4"):
+        interrupted.finished_field()
+    assert straight.finished_field() is straight.field
+
+
+def test_a_stopped_fit_is_not_cached(torus, tmp_path, monkeypatch):
+    import threading
+
+    import drskel.fit.train as train
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "scripts"))
+    import tables
+
+    cloud, norm = torus
+    stopped = threading.Event()
+    stopped.set()
+    monkeypatch.setattr(train, "fit_field", lambda *args, **kwargs: fit_field(*args, **kwargs, stop=stopped))
+    row = tables.Row("torus", cloud, np.zeros((1, 3)))
+    with pytest.raises(KeyboardInterrupt):
+        tables.cached_fit(tmp_path, "t", row, cloud, FitConfig(steps=5, **SMALL), norm)
+    assert list(tmp_path.iterdir()) == []
 
 
 def test_ablation_switches_drop_terms(torus):

@@ -63,6 +63,14 @@ class FitResult:
     seconds: float
     checkpoint: Checkpoint | None = None
 
+    def finished_field(self) -> NeuralField:
+        """The field of a fit that ran to its last step, for callers that keep no checkpoint (a cache, a
+        benchmark): a fit stopped early by SIGINT, SIGTERM or ``stop`` raises KeyboardInterrupt instead of
+        passing for a finished one."""
+        if self.checkpoint is not None:
+            raise KeyboardInterrupt(f"the fit was stopped before step {self.checkpoint.step}")
+        return self.field
+
 
 def initial_params(spec: FieldSpec, config: FitConfig) -> np.ndarray:
     """The starting network: the packaged sphere (when it matches ``spec``), a fresh pretraining, or random."""

@@ -70,7 +70,7 @@ def resolve_shape(source, cache: Path | None = None, seed: int = 0):
     from drskel.io.clouds import normalize
 
     unit, normalization = normalize(shape.cloud, config.extent)
-    field = fit_field(unit, config, normalization).field
+    field = fit_field(unit, config, normalization).finished_field()  # never cache a stopped fit
     if cached is not None:
         cached.parent.mkdir(parents=True, exist_ok=True)
         field.save(cached)
