@@ -410,6 +410,60 @@ def test_short_exact_ends_morph_keeps_its_area(tmp_path):
     assert np.isnan(result.fit.history[:, result.fit.columns.index("dirichlet")]).all()
 
 
+RECTANGLE = np.array([[-0.5, -0.2], [0.5, -0.2], [0.5, 0.2], [-0.5, 0.2]])
+L_SHAPE = np.array([[-0.4, -0.5], [0.4, -0.5], [0.4, -0.3], [-0.2, -0.3], [-0.2, 0.5], [-0.4, 0.5]])
+
+
+def test_polygon_gradient_on_its_boundary_is_the_outward_normal():
+    """On an edge the nearest offset is 0 and offset / distance was 0: the surface samples (Newton-projected onto
+    the straight edges) had zero normals, no inward ray entered the shape and an exact polygon had no skeleton."""
+    from drskel.fields.analytic import evaluate
+    from drskel.skeleton.samples import sample_surface
+
+    for contour in (RECTANGLE, RECTANGLE[::-1], L_SHAPE):  # either orientation
+        polygon = shapes.Polygon((contour,))
+        samples = sample_surface(polygon, count=300, seed=0)
+        assert np.allclose(np.linalg.norm(samples.normals, axis=1), 1.0, atol=1e-5)
+        # outward: a step along the normal leaves the shape, a step against it enters (off the corners, where
+        # the step inward along one edge's normal follows the other edge)
+        corner = np.linalg.norm(samples.points[:, None] - contour[None], axis=2).min(axis=1) < 0.02
+        assert (polygon.values(samples.points + 0.01 * samples.normals)[0] > 0).all()
+        assert (polygon.values(samples.points - 0.01 * samples.normals)[0][~corner] < 0).all()
+        on_edge = samples.points.astype(np.float64)
+        u, grad = polygon.values(on_edge)
+        lane_u, lane_grad = evaluate(polygon, on_edge, double=True)
+        assert np.abs(u).max() < 1e-6 and np.allclose(lane_u, u, atol=1e-12) and np.allclose(lane_grad, grad)
+        assert np.allclose(np.linalg.norm(grad, axis=1), 1.0)
+    hole = shapes.Polygon((RECTANGLE, 0.5 * RECTANGLE))  # the inner contour's normals point into the hole
+    assert np.allclose(hole.values(np.array([[0.0, 0.1], [0.0, 0.2]]))[1], [[0.0, -1.0], [0.0, 1.0]])
+
+
+def test_exact_end_frames_are_skeletonised_by_depth(tmp_path):
+    """With exact ends the frames t = 0 and 1 are the exact shapes, |grad u| = 1 almost everywhere, where the
+    paper's criterion (least |grad u| on each inward ray) is blind and picked arbitrary points: the end frames' skeletons
+    came out empty or a fan of triangles. They are traced by depth (least u); the frames in between (a network
+    term) keep grad_norm."""
+    from drskel.morph.outputs import frame_skeletons
+
+    f_spec, v_spec, f, v = nets("adaptive", 2)
+    g0, g1 = shapes.Polygon((RECTANGLE,), "rectangle"), shapes.Polygon((L_SHAPE,), "L")
+    morph = MorphField("adaptive", f_spec, v_spec, f, v, 0.1, None, g1, {}, "exact", g0)
+    assert shapes.is_exact_distance(morph.at(0.0)) and shapes.is_exact_distance(morph.at(1.0))
+    assert not shapes.is_exact_distance(morph.at(0.5))
+    rectangle, letter = frame_skeletons(tmp_path, morph, [0.0, 1.0], 1000)
+    assert rectangle is not None and letter is not None
+    assert rectangle["criterion"] == letter["criterion"] == "depth"
+    assert rectangle["betti"] == [1, 0] and letter["betti"] == [1, 0]
+    # the rectangle's medial axis: the segment |x| <= 0.3 on y = 0 and the corners' bisectors |dx| = |dy|
+    x, y = rectangle["mesh"].vertices.T
+    off_axis = np.minimum(np.abs(y), np.abs((0.5 - np.abs(x)) - (0.2 - np.abs(y))))
+    assert off_axis.max() < 0.03, off_axis.max()
+    assert x.max() - x.min() > 0.5  # the whole central segment (0.6 long)
+    # the L's: both arms, every ball inside
+    x, y = letter["mesh"].vertices.T
+    assert x.max() > 0.2 and y.max() > 0.3 and (g1.values(letter["mesh"].vertices)[0] < -0.05).all()
+
+
 # ---------------------------------------------------------------------- the command line
 def run_cli(*args, cwd):
     return subprocess.run([sys.executable, "-m", "drskel.morph", *args], cwd=cwd, capture_output=True, text=True,

@@ -221,7 +221,7 @@ def morph(source=DEMO[0], target=DEMO[1], out: str | Path | None = None, config:
             "volume_reference": "linear interpolation of the two volumes (--keep-scale)" if config.keep_scale
             else "V(0) = V(1) (matched volumes)",
             "frames": [{"t": float(t), "volume": float(v), "ratio": float(v / r), **info[outputs.frame_name(t)],
-                        **({"betti": s["betti"], "balls": s["balls"]} if s else {})}
+                        **({"betti": s["betti"], "balls": s["balls"], "skeleton_criterion": s["criterion"]} if s else {})}
                        for t, v, r, s in zip(times, volumes, reference,
                                              frame_skeletons or [None] * len(times))],
             "topology_changes": changes, "particles": particles,

@@ -176,23 +176,30 @@ def particle_check(out: Path | None, morph, g0, g1, count: int = 1000, seed: int
 
 
 def frame_skeletons(out: Path, morph, times, samples: int) -> list:
-    """The skeleton of each frame by drskel's extraction; per frame its Betti numbers (None where it failed)."""
+    """The skeleton of each frame by drskel's extraction; per frame its Betti numbers (None where it failed).
+
+    A frame that is an exact distance (t = 0, 1 with exact ends: :func:`drskel.morph.shapes.is_exact_distance`)
+    is traced by depth, the others by the paper's criterion (least |grad u|), blind on an exact distance."""
     from drskel.config import skeleton_preset
     from drskel.errors import InputError
+    from drskel.morph.shapes import is_exact_distance
     from drskel.skeleton.extract import extract_skeleton, write_skeleton
 
-    config = skeleton_preset("glyph" if morph.dim == 2 else "fast", samples=samples, support_distance=0.0)
     results = []
     for t in times:
+        field = morph.at(t)
+        criterion = "depth" if is_exact_distance(field) else "grad_norm"
+        config = skeleton_preset("glyph" if morph.dim == 2 else "fast", samples=samples, support_distance=0.0,
+                                 criterion=criterion)
         try:
-            skeleton = extract_skeleton(morph.at(t), config)
+            skeleton = extract_skeleton(field, config)
         except (InputError, ValueError) as error:
             log.warning("skeleton at t = %.2f: %s", t, error)
             results.append(None)
             continue
         write_skeleton(out / "skeletons" / frame_name(t), skeleton)
         results.append({"t": float(t), "betti": list(skeleton.betti), "balls": len(skeleton.mesh.vertices),
-                        "mesh": skeleton.mesh})
+                        "criterion": criterion, "mesh": skeleton.mesh})
     return results
 
 

@@ -25,6 +25,9 @@ import numpy as np
 from drskel.errors import InputError
 
 _TINY = 1e-12
+#: Within this distance of a polygon's edge its gradient is the edge's outward normal (the nearest offset's
+#: direction is 0 / 0 on the edge and float32 rounding near it; exact where the nearest point is inside the edge)
+_ON_EDGE = 1e-5
 
 
 def _normalized(v: np.ndarray) -> np.ndarray:
@@ -282,10 +285,37 @@ class Polygon:
             total += 0.5 * np.sum(c[:, 0] * nxt[:, 1] - nxt[:, 0] * c[:, 1])
         return abs(total)
 
+    def _edges(self) -> tuple[np.ndarray, np.ndarray]:
+        """The segments' start and end points, (E, 2) each, every contour closed."""
+        a = np.concatenate([np.asarray(c, np.float64) for c in self.contours])
+        b = np.concatenate([np.roll(np.asarray(c, np.float64), -1, axis=0) for c in self.contours])
+        return a, b
+
+    @staticmethod
+    def _inside(x: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+        """Even-odd crossing count of a horizontal ray from each of the (n, 1, 2) points ``x``."""
+        ya, yb = a[None, :, 1], b[None, :, 1]
+        straddles = (ya > x[:, :, 1]) != (yb > x[:, :, 1])
+        cross_x = a[None, :, 0] + (x[:, :, 1] - ya) / np.where(yb != ya, yb - ya, 1.0) * (b[None, :, 0] - a[None, :, 0])
+        return np.count_nonzero(straddles & (x[:, :, 0] < cross_x), axis=1) % 2 == 1
+
+    def edge_normals(self) -> np.ndarray:
+        """Each segment's outward unit normal, (E, 2) (0 for a segment of zero length): the gradient on the
+        boundary, where the nearest offset's direction (offset / distance) is 0 / 0."""
+        cache = self.__dict__.setdefault("_cache", {})
+        if "normals" not in cache:
+            a, b = self._edges()
+            ab = b - a
+            length = np.linalg.norm(ab, axis=1)
+            left = np.stack([-ab[:, 1], ab[:, 0]], axis=1) / np.maximum(length, _TINY)[:, None]
+            inside = self._inside(((a + b) / 2 + 1e-7 * left)[:, None, :], a, b)
+            cache["normals"] = np.where(inside[:, None], -left, left) * (length > 0)[:, None]
+        return cache["normals"]
+
     def values(self, points):
         p = _checked(points, 2)
-        a = np.concatenate([np.asarray(c) for c in self.contours])
-        b = np.concatenate([np.roll(np.asarray(c), -1, axis=0) for c in self.contours])
+        a, b = self._edges()
+        normals = self.edge_normals()
         u = np.empty(len(p))
         grad = np.empty_like(p)
         for start in range(0, len(p), 2048):
@@ -297,14 +327,11 @@ class Polygon:
             nearest = np.argmin(dist, axis=1)
             rows = np.arange(len(nearest))
             d = dist[rows, nearest]
-            # even-odd crossing count of a horizontal ray
-            ya, yb = a[None, :, 1], b[None, :, 1]
-            straddles = (ya > x[:, :, 1]) != (yb > x[:, :, 1])
-            cross_x = a[None, :, 0] + (x[:, :, 1] - ya) / np.where(yb != ya, yb - ya, 1.0) * (b[None, :, 0] - a[None, :, 0])
-            inside = np.count_nonzero(straddles & (x[:, :, 0] < cross_x), axis=1) % 2 == 1
-            sign = np.where(inside, -1.0, 1.0)
+            sign = np.where(self._inside(x, a, b), -1.0, 1.0)
             u[start:start + len(d)] = sign * d
-            grad[start:start + len(d)] = sign[:, None] * offset[rows, nearest] / np.maximum(d, _TINY)[:, None]
+            direction = sign[:, None] * offset[rows, nearest] / np.maximum(d, _TINY)[:, None]
+            # on the boundary (a surface sample projected onto an edge) the offset is 0: the edge's normal
+            grad[start:start + len(d)] = np.where((d < _ON_EDGE)[:, None], normals[nearest], direction)
         return u, grad
 
     def eval_dr(self, p):
@@ -312,24 +339,27 @@ class Polygon:
         import drjit as dr
 
         x, y = p[0], p[1]
-        best, ox, oy, inside = None, None, None, None
-        for contour in self.contours:
-            contour = np.asarray(contour, np.float64)
-            for (ax, ay), (bx, by) in zip(contour.tolist(), np.roll(contour, -1, axis=0).tolist()):
-                abx, aby = bx - ax, by - ay
-                w = dr.clip(((x - ax) * abx + (y - ay) * aby) / max(abx * abx + aby * aby, _TINY), 0.0, 1.0)
-                dx, dy = x - (ax + w * abx), y - (ay + w * aby)
-                dist = dr.sqrt(dx * dx + dy * dy)
-                crossing = ((y < ay) != (y < by)) & (x < ax + (y - ay) / (by - ay) * abx) if by != ay else None
-                if best is None:
-                    best, ox, oy, inside = dist, dx, dy, crossing if crossing is not None else dr.mask_t(x)(False)
-                    continue
-                closer = dist < best
-                best, ox, oy = dr.select(closer, dist, best), dr.select(closer, dx, ox), dr.select(closer, dy, oy)
-                if crossing is not None:
-                    inside = inside ^ crossing
+        best, ox, oy, nx, ny, inside = None, None, None, None, None, None
+        a, b = self._edges()
+        for (ax, ay), (bx, by), (ex, ey) in zip(a.tolist(), b.tolist(), self.edge_normals().tolist()):
+            abx, aby = bx - ax, by - ay
+            w = dr.clip(((x - ax) * abx + (y - ay) * aby) / max(abx * abx + aby * aby, _TINY), 0.0, 1.0)
+            dx, dy = x - (ax + w * abx), y - (ay + w * aby)
+            dist = dr.sqrt(dx * dx + dy * dy)
+            crossing = ((y < ay) != (y < by)) & (x < ax + (y - ay) / (by - ay) * abx) if by != ay else None
+            if best is None:
+                best, ox, oy, inside = dist, dx, dy, crossing if crossing is not None else dr.mask_t(x)(False)
+                nx, ny = dr.full(type(x), ex, dr.width(x)), dr.full(type(x), ey, dr.width(x))
+                continue
+            closer = dist < best
+            best, ox, oy = dr.select(closer, dist, best), dr.select(closer, dx, ox), dr.select(closer, dy, oy)
+            nx, ny = dr.select(closer, ex, nx), dr.select(closer, ey, ny)
+            if crossing is not None:
+                inside = inside ^ crossing
         scale = dr.select(inside, -1.0, 1.0) / dr.maximum(best, _TINY)
-        return dr.select(inside, -best, best), type(p)(ox * scale, oy * scale)
+        on_edge = best < _ON_EDGE
+        return dr.select(inside, -best, best), type(p)(dr.select(on_edge, nx, ox * scale),
+                                                        dr.select(on_edge, ny, oy * scale))
 
     def dr_state(self):
         return ()
@@ -368,6 +398,27 @@ class Scaled:
 
     def dr_state(self):
         return self.target.dr_state()
+
+
+def is_exact_distance(field) -> bool:
+    """Whether ``field`` is an exact signed distance (|grad u| = 1 almost everywhere): one of this module's exact
+    shapes or an analytic field (:mod:`drskel.fields.analytic`), scaled or not, or a
+    :class:`~drskel.fields.blend.Blend` whose only non-zero weight is 1 on one (an end t = 0, 1 of a morph with
+    exact ends). On such a field the skeleton's paper criterion (least |grad u| on each inward ray) finds no dip
+    and picks arbitrary points; the depth criterion is the one (:mod:`drskel.skeleton.candidates`)."""
+    from drskel.fields import analytic
+    from drskel.fields.blend import Blend
+
+    if isinstance(field, Blend):
+        live = [(part, weight) for part, weight in zip(field.parts, field.weights) if weight != 0]
+        return len(live) == 1 and live[0][1] == 1 and is_exact_distance(live[0][0])
+    if isinstance(field, Scaled):
+        return is_exact_distance(field.target)
+    if isinstance(field, AnalyticTarget):
+        return is_exact_distance(field.sdf)
+    return isinstance(field, (Ellipse, OrientedBox, Cylinder, Polygon, analytic.Sphere, analytic.Box,
+                              analytic.RoundCone, analytic.SweptTriangle, analytic.Torus, analytic.Annulus,
+                              analytic.Union))
 
 
 # ---------------------------------------------------------------------- grids, volumes, surface points
