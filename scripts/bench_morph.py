@@ -5,7 +5,9 @@ training (it reads each run's morph.npz and the exact SDFs, nothing of the fit).
         [--methods adaptive nise] [--threads 1] [--ends exact] [--evaluate-only]
 
 Writes ``bench_morph.csv`` (pair, method, metric, value, target, met), ``bench_morph.png`` (V(t)/V* of every
-run) and each run's folder (``python -m drskel.morph``'s outputs). Metrics (the issue's targets):
+run) and each run's folder (``python -m drskel.morph``'s outputs). The CSV holds the runs of this invocation only:
+runs trained by separate invocations into one ``--out`` are collected by a last one with ``--evaluate-only`` and
+all of them in ``--pairs`` / ``--methods`` (it trains only what is missing). Metrics (the issue's targets):
 
 * drift: max over 21 times of |V(t)/V* - 1|, V* the exact volume, grid count of f < 0 at 1024^2 (2D) / 128^3
   (3D); ``drift_check``: the same at twice the resolution, at 3 times (the count's own error);
@@ -14,7 +16,8 @@ run) and each run's folder (``python -m drskel.morph``'s outputs). Metrics (the 
 * iou_mid (translation): IoU at t = 0.5 with the exactly translated shape;
 * lse_rms, eikonal_rms: residuals at space-time points in the band |f| < 0.05;
 * particles: mean |g1| of points of S0 advected by V (RK4) to t = 1, as a fraction of the box side;
-* seconds: training wall time (warm start + morph) on this machine.
+* seconds: training wall time (warm start + morph) on this machine;
+* drift_ratio: nise's drift over adaptive's, on the ellipse and on cylinder -> torus (where both ran).
 
 ``--ends exact`` trains with exact ends (``MorphConfig.ends``; no warm start, ``pretrain_steps`` unused) into
 folders and labels suffixed ``exact``; such a morph.npz holds both shapes, and the metrics read it alone.
@@ -248,13 +251,14 @@ def main(argv=None) -> int:
             rows.append([pair, label, name, f"{value:.6g}", f"{comparison} {target:g}" if comparison else "", met])
             print(f"  {pair:12s} {label:9s} {name:12s} {value:10.5g}  {comparison} {target:g}  {met}", flush=True)
         write(args.out, rows, curves)
-    # nise vs adaptive drift ratio on the ellipse
+    # nise vs adaptive drift ratio on the ellipse (2D) and cylinder -> torus (3D)
     drift = {(r[0], r[1]): float(r[3]) for r in rows if r[2] == "drift"}
-    nise, adaptive = ("ellipse", "nise" + label_suffix), ("ellipse", "adaptive" + label_suffix)
-    if nise in drift and adaptive in drift:
-        ratio = drift[nise] / max(drift[adaptive], 1e-12)
-        rows.append(["ellipse", "nise/adaptive" + label_suffix, "drift_ratio", f"{ratio:.4g}", ">= 5",
-                     "met" if ratio >= 5 else "missed"])
+    for pair in ("ellipse", "cylinder_torus"):
+        nise, adaptive = (pair, "nise" + label_suffix), (pair, "adaptive" + label_suffix)
+        if nise in drift and adaptive in drift:
+            ratio = drift[nise] / max(drift[adaptive], 1e-12)
+            rows.append([pair, "nise/adaptive" + label_suffix, "drift_ratio", f"{ratio:.4g}", ">= 5",
+                         "met" if ratio >= 5 else "missed"])
     for pair in args.pairs:
         seeds = [float(r[3]) for r in rows if r[0] == pair and r[1].startswith("adaptive")
                  and r[1].endswith(label_suffix) and r[2] == "drift"]
