@@ -11,6 +11,8 @@ all of them in ``--pairs`` / ``--methods`` (it trains only what is missing). Met
 
 * drift: max over 21 times of |V(t)/V* - 1|, V* the exact volume, grid count of f < 0 at 1024^2 (2D) / 128^3
   (3D); ``drift_check``: the same at twice the resolution, at 3 times (the count's own error);
+  ``drift_jittered``: the same count with one uniformly drawn point per cell (unbiased on shapes aligned with
+  the grid);
 * iou_t0, iou_t1: IoU of {f(., i) < 0} with the exact shape; chamfer_t0/t1: Chamfer distance of the zero
   contour / surface to the exact one, as a fraction of the box side (2);
 * iou_mid (translation): IoU at t = 0.5 with the exactly translated shape;
@@ -117,7 +119,13 @@ def evaluate(run: Path, g0, g1, pair: str, method: str) -> dict:
     check_times = np.linspace(0.0, 1.0, 3)
     fine = grid_points(dim, 2 * res)
     fine_volumes = np.array([np.count_nonzero(morph.values(fine, t)[0] < 0) * cell / 2 ** dim for t in check_times])
+    # the same count on a jittered grid (one uniform point per cell, a fixed seed): unbiased where the regular
+    # grid's count of a shape aligned with it is not (the axis-aligned cube of half side 0.35 counts 0.9475 of
+    # its volume at 128^3: 22.4 cells a half side, 22 counted)
+    jittered_points = points + np.random.default_rng(7).uniform(-0.5, 0.5, points.shape) * (2.0 / res)
+    jittered = np.array([np.count_nonzero(morph.values(jittered_points, t)[0] < 0) * cell for t in times])
     metrics = {"drift": float(np.abs(volumes / exact - 1).max()),
+               "drift_jittered": float(np.abs(jittered / exact - 1).max()),
                "drift_check": float(np.abs(fine_volumes / exact - 1).max()),
                "count_error": float(np.abs(volumes[::10] - fine_volumes).max() / exact)}
     for i, g in ((0, g0), (1, g1)):
