@@ -5,16 +5,21 @@ training (it reads each run's morph.npz and the exact SDFs, nothing of the fit).
         [--methods adaptive nise] [--threads 1] [--ends exact] [--evaluate-only]
 
 Writes ``bench_morph.csv`` (pair, method, metric, value, target, met), ``bench_morph.png`` (V(t)/V* of every
-run) and each run's folder (``python -m drskel.morph``'s outputs). Metrics (the issue's targets):
+run) and each run's folder (``python -m drskel.morph``'s outputs). The CSV holds the runs of this invocation only:
+runs trained by separate invocations into one ``--out`` are collected by a last one with ``--evaluate-only`` and
+all of them in ``--pairs`` / ``--methods`` (it trains only what is missing). Metrics (the issue's targets):
 
 * drift: max over 21 times of |V(t)/V* - 1|, V* the exact volume, grid count of f < 0 at 1024^2 (2D) / 128^3
   (3D); ``drift_check``: the same at twice the resolution, at 3 times (the count's own error);
+  ``drift_jittered``: the same count with one uniformly drawn point per cell (unbiased on shapes aligned with
+  the grid);
 * iou_t0, iou_t1: IoU of {f(., i) < 0} with the exact shape; chamfer_t0/t1: Chamfer distance of the zero
   contour / surface to the exact one, as a fraction of the box side (2);
 * iou_mid (translation): IoU at t = 0.5 with the exactly translated shape;
 * lse_rms, eikonal_rms: residuals at space-time points in the band |f| < 0.05;
 * particles: mean |g1| of points of S0 advected by V (RK4) to t = 1, as a fraction of the box side;
-* seconds: training wall time (warm start + morph) on this machine.
+* seconds: training wall time (warm start + morph) on this machine;
+* drift_ratio: nise's drift over adaptive's, on the ellipse and on cylinder -> torus (where both ran).
 
 ``--ends exact`` trains with exact ends (``MorphConfig.ends``; no warm start, ``pretrain_steps`` unused) into
 folders and labels suffixed ``exact``; such a morph.npz holds both shapes, and the metrics read it alone.
@@ -114,7 +119,13 @@ def evaluate(run: Path, g0, g1, pair: str, method: str) -> dict:
     check_times = np.linspace(0.0, 1.0, 3)
     fine = grid_points(dim, 2 * res)
     fine_volumes = np.array([np.count_nonzero(morph.values(fine, t)[0] < 0) * cell / 2 ** dim for t in check_times])
+    # the same count on a jittered grid (one uniform point per cell, a fixed seed): unbiased where the regular
+    # grid's count of a shape aligned with it is not (the axis-aligned cube of half side 0.35 counts 0.9475 of
+    # its volume at 128^3: 22.4 cells a half side, 22 counted)
+    jittered_points = points + np.random.default_rng(7).uniform(-0.5, 0.5, points.shape) * (2.0 / res)
+    jittered = np.array([np.count_nonzero(morph.values(jittered_points, t)[0] < 0) * cell for t in times])
     metrics = {"drift": float(np.abs(volumes / exact - 1).max()),
+               "drift_jittered": float(np.abs(jittered / exact - 1).max()),
                "drift_check": float(np.abs(fine_volumes / exact - 1).max()),
                "count_error": float(np.abs(volumes[::10] - fine_volumes).max() / exact)}
     for i, g in ((0, g0), (1, g1)):
@@ -248,13 +259,14 @@ def main(argv=None) -> int:
             rows.append([pair, label, name, f"{value:.6g}", f"{comparison} {target:g}" if comparison else "", met])
             print(f"  {pair:12s} {label:9s} {name:12s} {value:10.5g}  {comparison} {target:g}  {met}", flush=True)
         write(args.out, rows, curves)
-    # nise vs adaptive drift ratio on the ellipse
+    # nise vs adaptive drift ratio on the ellipse (2D) and cylinder -> torus (3D)
     drift = {(r[0], r[1]): float(r[3]) for r in rows if r[2] == "drift"}
-    nise, adaptive = ("ellipse", "nise" + label_suffix), ("ellipse", "adaptive" + label_suffix)
-    if nise in drift and adaptive in drift:
-        ratio = drift[nise] / max(drift[adaptive], 1e-12)
-        rows.append(["ellipse", "nise/adaptive" + label_suffix, "drift_ratio", f"{ratio:.4g}", ">= 5",
-                     "met" if ratio >= 5 else "missed"])
+    for pair in ("ellipse", "cylinder_torus"):
+        nise, adaptive = (pair, "nise" + label_suffix), (pair, "adaptive" + label_suffix)
+        if nise in drift and adaptive in drift:
+            ratio = drift[nise] / max(drift[adaptive], 1e-12)
+            rows.append([pair, "nise/adaptive" + label_suffix, "drift_ratio", f"{ratio:.4g}", ">= 5",
+                         "met" if ratio >= 5 else "missed"])
     for pair in args.pairs:
         seeds = [float(r[3]) for r in rows if r[0] == pair and r[1].startswith("adaptive")
                  and r[1].endswith(label_suffix) and r[2] == "drift"]
