@@ -130,6 +130,10 @@ def test_collapse_keeps_a_slab_and_a_ring_and_breaks_a_small_cycle():
     slab = SkeletalMesh(vertices, np.full(25, 0.05), np.zeros((0, 2), int), triangles)
     kept, count = collapse_tubes(slab, samples, normals, 0.02)
     assert count == 0 and len(kept.triangles) == len(triangles)
+    # The same flat triangles with balls of radius 0.2: a patch 5.7 radii wide, a junction's blob, not a slab.
+    blob = SkeletalMesh(vertices, np.full(25, 0.2), np.zeros((0, 2), int), triangles)
+    assert triangle_flatness(blob, samples, normals, 0.02).min() > 0.99
+    assert collapse_tubes(blob, samples, normals, 0.02)[1] == len(triangles)
     # A ring of 12 balls round a hole keeps its loop; a quadrilateral inside a tube loses one side.
     t = np.linspace(0, 2 * np.pi, 12, endpoint=False)
     ring = np.column_stack([0.4 * np.cos(t), 0.4 * np.sin(t), 0 * t])

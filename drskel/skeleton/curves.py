@@ -37,6 +37,10 @@ SHEET_FLATNESS = 0.75
 #: triangles at a slab's rim, whose balls also cover the rim's round samples, measured 0.62-0.75 on the
 #: benchmark's slabs, the slivers of tubes 0.39-0.59 (never next to a sheet).
 SHEET_GROWTH = 0.55
+#: A sheet (triangles joined by a vertex) spans at least this many times its balls' mean radius (its largest
+#: distance between two of its vertices), or it is a junction's blob, not a slab: the benchmark's tuning slabs
+#: span 9.4-13.9 radii (clean and noisy), a five-arm junction covered by a fan of flat triangles 5.0 (noisy X17).
+SHEET_MIN_SPAN = 7.0
 #: Cycle breaking stops after this many passes (each removes one edge per spurious cycle found).
 CYCLE_PASSES = 20
 
@@ -161,7 +165,7 @@ def collapse_tubes(mesh: SkeletalMesh, samples, normals, delta: float,
     """The mesh with its tube triangles collapsed into chains of edges; sheet triangles kept.
 
     A triangle is a sheet where :func:`triangle_flatness` reaches ``flatness``, or :data:`SHEET_GROWTH` beside
-    a sheet (the rim of a slab); else a tube triangle: it is
+    a sheet (the rim of a slab), in a sheet that spans :data:`SHEET_MIN_SPAN` radii; else a tube triangle: it is
     removed and, longest first, its longest side with it while its two other sides are still there (so the
     balls stay connected as they were). Cycles then left inside the shape (centroid inside one of their
     balls: two slivers sharing their longest side leave a quadrilateral) lose their longest edge that is no
@@ -178,6 +182,7 @@ def collapse_tubes(mesh: SkeletalMesh, samples, normals, delta: float,
         return mesh, 0
     flat = triangle_flatness(mesh, samples, normals, delta)
     sheet = _grown_sheets(mesh.triangles, flat >= flatness, flat >= growth_flatness(flatness))
+    sheet[sheet] = _wide_sheets(mesh, mesh.triangles[sheet])
     kept, tubes = mesh.triangles[sheet], mesh.triangles[~sheet]
     edges = _unique_edges(np.vstack([mesh.edges, _sides(mesh.triangles)]))
     present = set(map(tuple, edges.tolist()))
@@ -193,6 +198,18 @@ def collapse_tubes(mesh: SkeletalMesh, samples, normals, delta: float,
     edges = np.array(sorted(present), dtype=np.int64).reshape(-1, 2)
     edges = _break_small_cycles(mesh.vertices, mesh.radii, edges, protected)
     return SkeletalMesh(mesh.vertices, mesh.radii, edges, kept), int(len(tubes))
+
+
+def _wide_sheets(mesh: SkeletalMesh, triangles: np.ndarray) -> np.ndarray:
+    """Per triangle, whether its sheet spans :data:`SHEET_MIN_SPAN` times its balls' mean radius."""
+    from scipy.spatial.distance import pdist
+
+    label = _sheet_labels(len(mesh.vertices), triangles)
+    wide = np.zeros(label.max(initial=-1) + 1, dtype=bool)
+    for sheet in range(len(wide)):
+        members = np.flatnonzero(label == sheet)
+        wide[sheet] = pdist(mesh.vertices[members]).max() >= SHEET_MIN_SPAN * mesh.radii[members].mean()
+    return wide[label[triangles[:, 0]]] if len(triangles) else np.zeros(0, dtype=bool)
 
 
 def _sheet_labels(n: int, triangles: np.ndarray) -> np.ndarray:
