@@ -65,6 +65,8 @@ TUNING, HELD_OUT = tuple(range(5)), tuple(range(5, 15))
 #: Six- and five-arm X's added to the tuning set (seeds 0-4 hold only four- and five-arm ones) when the held-out
 #: table showed six-arm junctions split over three or more balls (docs/branching_notes.md, third pass).
 EXTRA_TUNING = {"X": (15, 16, 17, 22, 23)}
+#: Held-out seeds whose failures a later clean-up step was designed on: reported apart from the unseen ones.
+SEEN = (5, 6, 7, 8)
 COUNT = 10_000
 SHELL = 0.03
 NOISE = 0.01  # x D
@@ -455,9 +457,12 @@ def report(records: list[dict], header_note: str) -> str:
     out = ["# Branching shapes: 3D skeletons against exact ones (`scripts/bench_branching.py`)\n", header_note, ""]
     extra = {(family, seed) for family, seeds in EXTRA_TUNING.items() for seed in seeds}
     tuning = [r for r in records if r["seed"] in TUNING or (r["family"], r["seed"]) in extra]
-    held_out = [r for r in records if r["seed"] in HELD_OUT]
+    seen = [r for r in records if r["seed"] in SEEN]
+    unseen = [r for r in records if r["seed"] in HELD_OUT and r["seed"] not in SEEN]
     extra_label = ", ".join(f"{family} {', '.join(map(str, seeds))}" for family, seeds in EXTRA_TUNING.items())
-    for label, chosen in ((f"Tuning seeds (0-4; {extra_label})", tuning), ("Held-out seeds (5-14)", held_out)):
+    for label, chosen in ((f"Tuning seeds (0-4; {extra_label})", tuning),
+                          ("Held-out seeds 5-8 (their failures were looked at: docs/branching_notes.md)", seen),
+                          ("Held-out seeds 9-14", unseen)):
         rows = summary_rows(chosen, conditions, methods)
         if not rows:
             continue
@@ -534,8 +539,8 @@ def main() -> int:
     csv_path = out / "branching.csv"
     note = ("Protocol: the docstring of `scripts/bench_branching.py` (exact sphere-swept shapes, 10 000 points with "
             "exact normals, the `fast` fit, one Dr.Jit thread). *before*: the `fast` skeleton preset as it was; the "
-            "other drskel columns add the clean-up steps of issue 16; *Coverage Axis*: Voronoi poles of the input, "
-            "same selection and meshing, no clean-up.")
+            "other drskel columns add the clean-up steps of issue 16, *final* all of them (the `branching` preset); "
+            "*Coverage Axis*: Voronoi poles of the input, same selection and meshing, no clean-up.")
     if args.write_inputs is not None:
         args.write_inputs.mkdir(parents=True, exist_ok=True)
         for shape, name in instances(args.seeds, args.families, args.conditions):
