@@ -339,24 +339,20 @@ def _meeting_point(lines: list, dim: int):
 CLUSTER_REACH, PAIR_REACH = 1.0, 0.75
 
 
-def _junction_clusters(neighbours: list, junction) -> list[list[int]]:
+def _junction_clusters(mesh: SkeletalMesh, junction) -> list[list[int]]:
     """The connected sets of three or more junctions joined by edges (each sorted)."""
-    seen, clusters = set(), []
-    for start in range(len(neighbours)):
-        if start in seen or not junction(start):
-            continue
-        cluster, stack = [], [start]
-        seen.add(start)
-        while stack:
-            vertex = stack.pop()
-            cluster.append(vertex)
-            for other in neighbours[vertex]:
-                if other not in seen and junction(other):
-                    seen.add(other)
-                    stack.append(other)
-        if len(cluster) >= 3:
-            clusters.append(sorted(cluster))
-    return clusters
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+
+    n = len(mesh.vertices)
+    ties = np.array([(a, b) for a, b in mesh.edges.tolist() if junction(a) and junction(b)], np.int64).reshape(-1, 2)
+    label = connected_components(coo_matrix((np.ones(len(ties)), (ties[:, 0], ties[:, 1])), shape=(n, n)),
+                                 directed=False)[1]
+    members = [v for v in range(n) if junction(v)]
+    clusters = {}
+    for vertex in members:
+        clusters.setdefault(label[vertex], []).append(vertex)
+    return [cluster for cluster in clusters.values() if len(cluster) >= 3]
 
 
 def _cluster_ball(cluster: list[int], mesh: SkeletalMesh, neighbours: list, points: np.ndarray,
@@ -441,7 +437,7 @@ def center_junctions(mesh: SkeletalMesh, points, radii) -> tuple[SkeletalMesh, i
         done.update(members)
         moved += 1
 
-    for cluster in _junction_clusters(neighbours, junction):
+    for cluster in _junction_clusters(mesh, junction):
         if (target := _cluster_ball(cluster, mesh, neighbours, points, radii, CLUSTER_REACH)) is not None:
             merge(cluster, *target)
     pairs = [(a, b) for a, b in mesh.edges.tolist() if junction(a) and junction(b) and a not in done
