@@ -406,7 +406,6 @@ def is_exact_distance(field) -> bool:
     :class:`~drskel.fields.blend.Blend` whose only non-zero weight is 1 on one (an end t = 0, 1 of a morph with
     exact ends). On such a field the skeleton's paper criterion (least |grad u| on each inward ray) finds no dip
     and picks arbitrary points; the depth criterion is the one (:mod:`drskel.skeleton.candidates`)."""
-    from drskel.fields import analytic
     from drskel.fields.blend import Blend
 
     if isinstance(field, Blend):
@@ -416,9 +415,15 @@ def is_exact_distance(field) -> bool:
         return is_exact_distance(field.target)
     if isinstance(field, AnalyticTarget):
         return is_exact_distance(field.sdf)
-    return isinstance(field, (Ellipse, OrientedBox, Cylinder, Polygon, analytic.Sphere, analytic.Box,
-                              analytic.RoundCone, analytic.SweptTriangle, analytic.Torus, analytic.Annulus,
-                              analytic.Union))
+    return isinstance(field, _exact_kinds())
+
+
+def _exact_kinds() -> tuple:
+    """The classes of exact signed distances: this module's shapes and :mod:`drskel.fields.analytic`'s fields."""
+    from drskel.fields import analytic
+
+    return (Ellipse, OrientedBox, Cylinder, Polygon, analytic.Sphere, analytic.Box, analytic.RoundCone,
+            analytic.SweptTriangle, analytic.Torus, analytic.Annulus, analytic.Union)
 
 
 # ---------------------------------------------------------------------- grids, volumes, surface points
@@ -530,11 +535,7 @@ def builtin(name: str):
 
 # ---------------------------------------------------------------------- storing a target
 def _storable_kinds() -> dict:
-    from drskel.fields import analytic
-
-    kinds = (AnalyticTarget, FieldTarget, Ellipse, OrientedBox, Cylinder, Polygon, Scaled, analytic.Sphere,
-             analytic.Box, analytic.RoundCone, analytic.SweptTriangle, analytic.Torus, analytic.Annulus, analytic.Union)
-    return {kind.__name__: kind for kind in kinds}
+    return {kind.__name__: kind for kind in (AnalyticTarget, FieldTarget, Scaled, *_exact_kinds())}
 
 
 def shape_record(shape, arrays: dict, key: str) -> dict:

@@ -112,10 +112,10 @@ def triangle_flatness(mesh: SkeletalMesh, samples, normals, delta: float) -> np.
     return np.where((area2 > 1e-12) & (count > 0), flat, 0.0)
 
 
-
 def growth_flatness(flatness: float) -> float:
     """The flatness from which a triangle beside a sheet joins it in :func:`collapse_tubes` at ``flatness``."""
     return min(SHEET_GROWTH, flatness)
+
 
 def _break_small_cycles(vertices: np.ndarray, radii: np.ndarray, edges: np.ndarray,
                         protected: set) -> np.ndarray:
