@@ -81,11 +81,18 @@ def unflatten(spec: MLPSpec, flat) -> Layers:
     return Layers(weights, biases, extra_rows, out_rows, out_biases)
 
 
-def activation(spec: MLPSpec, z, second: bool):
-    """s(z), s'(z) and (when ``second``) s''(z), elementwise (tensors or per-lane arrays)."""
+def activation(spec: MLPSpec, z, second: bool, store: bool = False):
+    """s(z), s'(z) and (when ``second``) s''(z), elementwise (tensors or per-lane arrays).
+
+    ``store`` (tensors only) evaluates the transcendental values once: every pass that reads them, and Dr.Jit's
+    AD of the sine (whose derivative weights are these same cos and sin), would otherwise recompute them in each
+    kernel. Same values, same bits; a 16k-point SIREN step's kernels 180 -> 85 ms (docs/benchmarks.md).
+    """
     if spec.activation == "sine":
         w = spec.omega0
         sin, cos = dr.sincos(w * z)
+        if store:
+            dr.eval(sin, cos)
         return sin, w * cos, (-w * w) * sin if second else None
     if spec.activation == "relu":
         active = z > 0
@@ -96,6 +103,8 @@ def activation(spec: MLPSpec, z, second: bool):
     bz = beta * z
     sig = 1.0 / (1.0 + dr.exp(-bz))
     value = dr.maximum(z, 0.0) + dr.log(1.0 + dr.exp(-dr.abs(bz))) / beta
+    if store:
+        dr.eval(value, sig)
     return value, sig, beta * sig * (1.0 - sig) if second else None
 
 
@@ -163,7 +172,7 @@ class Jet:
             z = gemm.matmul(h, A, Bt=True)
             if layer == 0 and extra is not None:
                 z = z + gemm.matmul(extra, self._extra_matrix())
-            h, slope, curvature = activation(spec, z + broadcast_rows(b, self.count), second_order)
+            h, slope, curvature = activation(spec, z + broadcast_rows(b, self.count), second_order, store=True)
             self.slopes.append(slope)
             self.curvatures.append(curvature)
         self.hidden = h
