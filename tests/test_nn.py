@@ -313,3 +313,41 @@ def test_both_gemms_give_the_same_jets(active_backend):
         backend.init(active_backend.name, active_backend.threads, active_backend.gemm)
     np.testing.assert_allclose(results["blas"][0], results["drjit"][0], rtol=1e-12)
     np.testing.assert_allclose(results["blas"][1], results["drjit"][1], rtol=1e-10, atol=1e-14)
+
+
+def test_blas_affine_is_matmul_plus_the_row_with_its_gradients(active_backend):
+    """gemm.affine (the row added on the host) against dr.matmul + broadcast_rows: values and reverse and
+    forward derivatives in every argument, float64."""
+    from drskel.nn import gemm
+    from drskel.runtime import backend
+
+    if active_backend.name != "llvm":
+        pytest.skip("the BLAS GEMMs run on the LLVM backend")
+    rng = np.random.default_rng(3)
+    arrays = [rng.standard_normal(shape) for shape in ((5000, 7), (9, 7), (1, 9))]
+    weights = rng.standard_normal((5000, 9))
+    results = {}
+    try:
+        for which in ("blas", "drjit"):
+            backend.init(active_backend.name, active_backend.threads, which)
+            a, b, bias = (tensor64(v) for v in arrays)
+            dr.enable_grad(a, b, bias)
+            out = gemm.affine(a, b, bias)
+            dr.backward(dr.sum(out * tensor64(weights), axis=None))
+            reverse = [np.asarray(dr.grad(v)) for v in (a, b, bias)]
+            tangents = []
+            for v in (a, b, bias):
+                a2, b2, bias2 = (tensor64(w) for w in arrays)
+                dr.enable_grad(a2, b2, bias2)
+                seeded = {id(a): a2, id(b): b2, id(bias): bias2}[id(v)]
+                dr.set_grad(seeded, tensor64(np.ones(seeded.shape)))
+                out2 = gemm.affine(a2, b2, bias2)
+                dr.forward_to(out2)
+                tangents.append(np.asarray(dr.grad(out2)))
+            results[which] = (np.asarray(out), reverse, tangents)
+    finally:
+        backend.init(active_backend.name, active_backend.threads, active_backend.gemm)
+    np.testing.assert_allclose(results["blas"][0], arrays[0] @ arrays[1].T + arrays[2], rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(results["blas"][0], results["drjit"][0], rtol=1e-12, atol=1e-12)
+    for blas, drjit in zip(results["blas"][1] + results["blas"][2], results["drjit"][1] + results["drjit"][2]):
+        np.testing.assert_allclose(blas, drjit, rtol=1e-10, atol=1e-10)

@@ -103,37 +103,55 @@ def _dr_workers_parked():
         dr.set_thread_count(threads)
 
 
-def _blas(A: np.ndarray, B: np.ndarray, out: np.ndarray, threads: int) -> None:
-    """out = A B on ``threads`` threads, the blocking independent of ``threads``."""
+#: Products of fewer multiply-adds run whole on the calling thread, Dr.Jit's workers left running: waking a
+#: helper and parking the workers (~70 us together) cost more than a second core saves on them (the first
+#: layer's K = 3 products, the column sums). Which thread runs a block changes no bit.
+SERIAL_BELOW = 1 << 23
+
+
+def _blas(A: np.ndarray, B: np.ndarray, out: np.ndarray, threads: int, bias: np.ndarray | None = None) -> None:
+    """out = A B (+ bias, a row added to every row) on ``threads`` threads, the blocking independent of ``threads``."""
+    if threads <= 1 or A.shape[0] * A.shape[1] * B.shape[1] < SERIAL_BELOW:
+        _blocks(A, B, out, 1, bias)
+        return
     with _dr_workers_parked():
-        _blocks(A, B, out, threads)
+        _blocks(A, B, out, threads, bias)
 
 
-def _blocks(A: np.ndarray, B: np.ndarray, out: np.ndarray, threads: int) -> None:
+def _blocks(A: np.ndarray, B: np.ndarray, out: np.ndarray, threads: int, bias: np.ndarray | None) -> None:
     m, k = A.shape
+
+    def rows(lo, hi):
+        np.matmul(A[lo:hi], B, out=out[lo:hi])
+        if bias is not None:  # while the block is in cache
+            np.add(out[lo:hi], bias, out=out[lo:hi])
+
     if m >= 2 * ROW_BLOCK:
         edges = [*range(0, m - ROW_BLOCK // 2, ROW_BLOCK), m]  # fixed blocks: the same sums at any thread count
-        _run([lambda lo=lo, hi=hi: np.matmul(A[lo:hi], B, out=out[lo:hi]) for lo, hi in zip(edges[:-1], edges[1:])],
-             threads)
+        _run([lambda lo=lo, hi=hi: rows(lo, hi) for lo, hi in zip(edges[:-1], edges[1:])], threads)
     elif k > K_CHUNK:
         starts = range(0, k, K_CHUNK)
         partials = np.empty((len(starts), *out.shape), out.dtype)
         _run([lambda i=i, lo=lo: np.matmul(A[:, lo:lo + K_CHUNK], B[lo:lo + K_CHUNK], out=partials[i])
               for i, lo in enumerate(starts)], threads)
         np.sum(partials, axis=0, out=out) if len(starts) > 1 else np.copyto(out, partials[0])
+        if bias is not None:
+            np.add(out, bias, out=out)
     else:
-        np.matmul(A, B, out=out)
+        rows(0, m)
 
 
-def _product(a, b, transpose_a: bool, transpose_b: bool):
-    """a^(T?) b^(T?) into a fresh Dr.Jit tensor, by numpy's BLAS, without copies."""
+def _product(a, b, transpose_a: bool, transpose_b: bool, bias=None):
+    """a^(T?) b^(T?) (+ a (1, n) bias row) into a fresh Dr.Jit tensor, by numpy's BLAS, without copies."""
     global flops
     A, B = _host(a), _host(b)
     A = A.T if transpose_a else A
     B = B.T if transpose_b else B
     out = dr.empty(type(a), (A.shape[0], B.shape[1]))
+    if bias is not None:
+        dr.eval(bias)
     dr.eval(out)
-    _blas(A, B, _host(out), backend.current().threads)
+    _blas(A, B, _host(out), backend.current().threads, None if bias is None else _host(bias))
     flops += 2 * A.shape[0] * A.shape[1] * B.shape[1]
     return out
 
@@ -165,6 +183,34 @@ class BlasMatmul(dr.CustomOp):
         return "BlasMatmul"
 
 
+class BlasAffine(BlasMatmul):
+    """C = A B^T + 1 bias for a (1, n) bias row: the product by BLAS, the row added on the host.
+
+    Broadcasting the row in a Dr.Jit kernel is a gather per element, which doubled the cost of the SIREN
+    activation kernel that reads it (16k x 64: 1.2 -> 2.6 ms on one thread); numpy adds it to each block of
+    the product while the block is in cache. Same additions, same bits; the row's gradient is :func:`column_sum`, as for :func:`broadcast_rows`.
+    """
+
+    def eval(self, a, b, bias, need_a: bool, need_b: bool, need_bias: bool):
+        dr.eval(a, b)
+        self.a, self.b, self.transpose_b, self.need, self.need_bias = a, b, True, (need_a, need_b), need_bias
+        return _product(a, b, False, True, bias)
+
+    def forward(self):
+        da, db, dbias = self.grad_in("a"), self.grad_in("b"), self.grad_in("bias")
+        dr.eval(da, db, dbias)
+        grad = _product(da, self.b, False, True) + _product(self.a, db, False, True)
+        self.set_grad_out(grad + broadcast_rows(dbias, grad.shape[0]))
+
+    def backward(self):
+        super().backward()
+        if self.need_bias:
+            self.set_grad_in("bias", column_sum(self.grad_out()))
+
+    def name(self):
+        return "BlasAffine"
+
+
 def matmul(a, b, Bt: bool = False):
     """``a @ b`` (``a @ b.T`` with ``Bt``) for 2-D tensors, differentiable, by the backend's GEMM."""
     if backend.current().gemm != "blas":
@@ -185,3 +231,42 @@ def column_sum(grad):
     ones = dr.full(type(grad), 1.0, (1, grad.shape[0]))
     dr.eval(ones)
     return _product(ones, grad, False, False)
+
+
+def affine(a, b, bias):
+    """``a @ b.T + bias`` for 2-D tensors and a (1, n) bias row, differentiable, by the backend's GEMM."""
+    if backend.current().gemm != "blas":
+        return dr.matmul(a, b, Bt=True) + broadcast_rows(bias, a.shape[0])
+    need = dr.grad_enabled(a), dr.grad_enabled(b), dr.grad_enabled(bias)
+    if not any(need):
+        dr.eval(a, b)
+        return _product(a, b, False, True, bias)
+    return dr.custom(BlasAffine, a, b, bias, *need)
+
+
+class BroadcastRows(dr.CustomOp):
+    """A (1, n) parameter row repeated ``count`` times, with a deterministic gradient.
+
+    Broadcasting by arithmetic is a gather whose gradient is an atomic scatter-add summed in a
+    thread-dependent order (the same seed would give different weights at 2 threads); here the
+    gradient is a column sum in a fixed order (:func:`column_sum`).
+    """
+
+    def eval(self, row, count):
+        width = row.shape[1]
+        index = dr.arange(dr.uint32_array_t(type(row.array)), count * width) % width
+        return type(row)(dr.gather(type(row.array), row.array, index), (count, width))
+
+    def forward(self):
+        self.set_grad_out(self.eval(self.grad_in("row"), self.grad_out().shape[0]))
+
+    def backward(self):
+        self.set_grad_in("row", column_sum(self.grad_out()))
+
+    def name(self):
+        return "BroadcastRows"
+
+
+def broadcast_rows(row, count: int):
+    """``row`` (1, n) as an (count, n) tensor with a deterministic gradient (:class:`BroadcastRows`)."""
+    return dr.custom(BroadcastRows, row, count)

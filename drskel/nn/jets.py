@@ -16,7 +16,8 @@ Dr.Jit 1.5 has no nested AD, so the derivatives that losses need are written out
 
 Two Dr.Jit 1.5 rules shape the code. Each parameter is sliced once per step from the flat buffer
 (:func:`unflatten`): the same gather-of-gather built twice silently drops gradient contributions. And every
-broadcast of a parameter row goes through :class:`BroadcastRows`, whose gradient is a GEMM (a fixed-order sum),
+broadcast of a parameter row goes through :func:`~drskel.nn.gemm.broadcast_rows` (or is added by
+:func:`~drskel.nn.gemm.affine`), whose gradient is a GEMM (a fixed-order sum),
 not an atomic scatter-add, so that the same seed gives the same weights at any thread count. A :class:`Jet`
 broadcasts each output row once and reuses it in every pass.
 
@@ -32,6 +33,7 @@ import drjit as dr
 import numpy as np
 
 from drskel.nn import gemm
+from drskel.nn.gemm import broadcast_rows
 from drskel.nn.spec import MLPSpec
 from drskel.runtime import backend
 
@@ -108,34 +110,6 @@ def activation(spec: MLPSpec, z, second: bool, store: bool = False):
     return value, sig, beta * sig * (1.0 - sig) if second else None
 
 
-class BroadcastRows(dr.CustomOp):
-    """A (1, n) parameter row repeated ``count`` times, with a deterministic gradient.
-
-    Broadcasting by arithmetic is a gather whose gradient is an atomic scatter-add summed in a
-    thread-dependent order (the same seed would give different weights at 2 threads); here the
-    gradient is a column sum in a fixed order.
-    """
-
-    def eval(self, row, count):
-        width = row.shape[1]
-        index = dr.arange(dr.uint32_array_t(type(row.array)), count * width) % width
-        return type(row)(dr.gather(type(row.array), row.array, index), (count, width))
-
-    def forward(self):
-        self.set_grad_out(self.eval(self.grad_in("row"), self.grad_out().shape[0]))
-
-    def backward(self):
-        self.set_grad_in("row", gemm.column_sum(self.grad_out()))
-
-    def name(self):
-        return "BroadcastRows"
-
-
-def broadcast_rows(row, count: int):
-    """``row`` (1, n) as an (count, n) tensor with a deterministic gradient (:class:`BroadcastRows`)."""
-    return dr.custom(BroadcastRows, row, count)
-
-
 def row_dot(a, b):
     """Rowwise dot product of two (N, k) tensors -> (N,)."""
     return dr.sum(a * b, axis=1)
@@ -169,10 +143,11 @@ class Jet:
         h = x
         self.slopes, self.curvatures = [], []
         for layer, (A, b) in enumerate(zip(layers.weights, layers.biases)):
-            z = gemm.matmul(h, A, Bt=True)
             if layer == 0 and extra is not None:
-                z = z + gemm.matmul(extra, self._extra_matrix())
-            h, slope, curvature = activation(spec, z + broadcast_rows(b, self.count), second_order, store=True)
+                z = gemm.matmul(h, A, Bt=True) + gemm.matmul(extra, self._extra_matrix()) + broadcast_rows(b, self.count)
+            else:
+                z = gemm.affine(h, A, b)
+            h, slope, curvature = activation(spec, z, second_order, store=True)
             self.slopes.append(slope)
             self.curvatures.append(curvature)
         self.hidden = h
