@@ -37,10 +37,21 @@ def _host(tensor) -> np.ndarray:
     return np.asarray(tensor)
 
 
-#: Rows per block of a tall product, at least (smaller products run whole).
+#: Rows per block of a tall product, about (products of fewer rows run whole).
 ROW_BLOCK = 2048
-#: Inner-dimension chunk of a weight gradient: fixed, so that the sum's order is the same at any thread count.
+#: Inner-dimension chunk of a weight gradient, about: fixed by the shape, so that the sum's order is the same at
+#: any thread count.
 K_CHUNK = 8192
+
+
+def _edges(length: int, piece: int) -> list[int]:
+    """Edges of an even number of equal pieces (multiples of 16) of at most about ``piece``: two from ``piece`` on,
+    so that two threads share any split product evenly (a third, short block had left one idle). Depends on the
+    length only, never on the thread count."""
+    count = 2 * -(-length // (2 * piece))
+    size = -(-(-(-length // count)) // 16) * 16
+    return [*range(0, length, size), length]
+
 
 _POOL: concurrent.futures.ThreadPoolExecutor | None = None
 _POOL_LOCK = threading.Lock()
@@ -111,14 +122,20 @@ SERIAL_BELOW = 1 << 23
 
 def _blas(A: np.ndarray, B: np.ndarray, out: np.ndarray, threads: int, bias: np.ndarray | None = None) -> None:
     """out = A B (+ bias, a row added to every row) on ``threads`` threads, the blocking independent of ``threads``."""
-    if threads <= 1 or A.shape[0] * A.shape[1] * B.shape[1] < SERIAL_BELOW:
-        _blocks(A, B, out, 1, bias)
-        return
-    with _dr_workers_parked():
-        _blocks(A, B, out, threads, bias)
+    tasks, finish = _blocks(A, B, out, bias)
+    if threads <= 1 or len(tasks) < 2 or A.shape[0] * A.shape[1] * B.shape[1] < SERIAL_BELOW:
+        for task in tasks:
+            task()
+    else:
+        with _dr_workers_parked():
+            _run(tasks, threads)
+    if finish is not None:
+        finish()
 
 
-def _blocks(A: np.ndarray, B: np.ndarray, out: np.ndarray, threads: int, bias: np.ndarray | None) -> None:
+def _blocks(A: np.ndarray, B: np.ndarray, out: np.ndarray, bias: np.ndarray | None):
+    """The product's pieces, run in any order or concurrently, and what completes it after them: row blocks of a
+    tall product; K-chunks of a short wide one, then their sum in chunk order; or the whole."""
     m, k = A.shape
 
     def rows(lo, hi):
@@ -126,19 +143,23 @@ def _blocks(A: np.ndarray, B: np.ndarray, out: np.ndarray, threads: int, bias: n
         if bias is not None:  # while the block is in cache
             np.add(out[lo:hi], bias, out=out[lo:hi])
 
-    if m >= 2 * ROW_BLOCK:
-        edges = [*range(0, m - ROW_BLOCK // 2, ROW_BLOCK), m]  # fixed blocks: the same sums at any thread count
-        _run([lambda lo=lo, hi=hi: rows(lo, hi) for lo, hi in zip(edges[:-1], edges[1:])], threads)
-    elif k > K_CHUNK:
-        starts = range(0, k, K_CHUNK)
-        partials = np.empty((len(starts), *out.shape), out.dtype)
-        _run([lambda i=i, lo=lo: np.matmul(A[:, lo:lo + K_CHUNK], B[lo:lo + K_CHUNK], out=partials[i])
-              for i, lo in enumerate(starts)], threads)
-        np.sum(partials, axis=0, out=out) if len(starts) > 1 else np.copyto(out, partials[0])
-        if bias is not None:
-            np.add(out, bias, out=out)
-    else:
-        rows(0, m)
+    if m >= ROW_BLOCK:
+        edges = _edges(m, ROW_BLOCK)
+        return [lambda lo=lo, hi=hi: rows(lo, hi) for lo, hi in zip(edges[:-1], edges[1:])], None
+    if 2 * k >= K_CHUNK:
+        edges = _edges(k, K_CHUNK)
+        partials = np.empty((len(edges) - 1, *out.shape), out.dtype)
+
+        def chunk(i, lo, hi):
+            np.matmul(A[:, lo:hi], B[lo:hi], out=partials[i])
+
+        def total():
+            np.sum(partials, axis=0, out=out)
+            if bias is not None:
+                np.add(out, bias, out=out)
+
+        return [lambda i=i, lo=lo, hi=hi: chunk(i, lo, hi) for i, (lo, hi) in enumerate(zip(edges[:-1], edges[1:]))], total
+    return [lambda: rows(0, m)], None
 
 
 def _product(a, b, transpose_a: bool, transpose_b: bool, bias=None):
