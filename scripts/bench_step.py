@@ -9,10 +9,11 @@ per-step callback, and ``scripts/torch_step.py``). Every configuration runs in a
 so that its peak RSS is its own; the step's memory is ``peak - baseline`` (baseline: after
 imports, backend start and data creation). Ratios > 1 mean drskel is faster / smaller.
 
-Each drskel row also prints the step's GEMM rate (the FLOPs of the BLAS products it ran, per second of step) and
-its fraction of the machine's large-square sgemm rate (numpy's BLAS on 2048^2, same thread count); ``--gemm blas
-drjit`` runs drskel with both GEMMs of :mod:`drskel.nn.gemm` in the same run. Unset OPENBLAS_CORETYPE and
-OPENBLAS_L2_SIZE in this command's environment (they may be set on these machines and slow numpy's BLAS).
+Each drskel row also prints the step's GEMM rate (the step's GEMM work, counted on the row's ``blas`` run, per
+second of the row's step) and its fraction of the machine's large-square sgemm rate (numpy's BLAS on 2048^2, same
+thread count). ``--gemm`` lists who runs the core's GEMMs (:mod:`drskel.nn.gemm`), each in the same run: ``auto``
+(drskel's default, by product size), ``blas``, ``drjit``. Unset OPENBLAS_CORETYPE and OPENBLAS_L2_SIZE in this
+command's environment (they may be set on these machines and slow numpy's BLAS).
 
 ``--check-grad`` also compares drskel's float64 loss and parameter gradient with PyTorch's
 double-backward ones on one random batch.
@@ -154,8 +155,9 @@ def main() -> int:
     parser.add_argument("--torch-python", default=None, help="python of an environment with torch (omit: drskel only)")
     parser.add_argument("--check-grad", action="store_true", help="also cross-check gradients with PyTorch in float64")
     parser.add_argument("--warmup", type=int, default=3)
-    parser.add_argument("--gemm", nargs="+", default=["drjit", "blas"], choices=("blas", "drjit"),
-                        help="who runs the core's GEMMs (drskel.nn.gemm); several: each, in the same run")
+    parser.add_argument("--gemm", nargs="+", default=["auto", "blas", "drjit"], choices=("auto", "blas", "drjit"),
+                        help="who runs the core's GEMMs (drskel.nn.gemm; auto, the default, by product size); "
+                             "several: each, in the same run")
     parser.add_argument("--worker", nargs=3, type=int, metavar=("POINTS", "THREADS", "STEPS"), help=argparse.SUPPRESS)
     parser.add_argument("--worker-gemm", default="auto", help=argparse.SUPPRESS)
     args = parser.parse_args()
@@ -181,12 +183,19 @@ def main() -> int:
             if args.torch_python:
                 theirs = run_json([args.torch_python, str(HERE / "torch_step.py"), "--points", str(points), "--threads",
                                    str(threads), "--steps", str(steps), "--warmup", str(args.warmup), "--json"])
-            for gemm in args.gemm:
+            step_gflop = None  # the step's GEMM work, the same whoever runs it: counted on BLAS (blas runs first)
+            for gemm in sorted(args.gemm, key=lambda g: g != "blas"):
                 ours = run_json([sys.executable, __file__, "--warmup", str(args.warmup), "--worker", str(points), str(threads),
                                  str(steps), "--worker-gemm", gemm])
                 our_mem = ours["peak_rss_mib"] - ours["baseline_rss_mib"]
                 line = f"{points:>7} {threads:>3} {gemm:>5} | {ours['ms_per_step']:>9.1f} {our_mem:>6.0f} "
-                line += f"{ours['gflops']:>7.1f} {ours['gflops'] / peaks[threads]:>5.0%} |" if gemm == "blas" else f"{'':>7} {'':>5} |"
+                if gemm == "blas":
+                    step_gflop = ours["gemm_gflop_per_step"]
+                if step_gflop is not None:
+                    rate = step_gflop / (ours["ms_per_step"] / 1e3)
+                    line += f"{rate:>7.1f} {rate / peaks[threads]:>5.0%} |"
+                else:
+                    line += f"{'':>7} {'':>5} |"
                 if theirs is not None:
                     their_mem = theirs["peak_rss_mib"] - theirs["baseline_rss_mib"]
                     line += (f" {theirs['ms_per_step']:>9.1f} {their_mem:>6.0f} | {theirs['ms_per_step'] / ours['ms_per_step']:>7.2f}x"

@@ -102,34 +102,54 @@ def test_relu_and_softplus_fits_run(torus):
 # sha256 of the float64 weights after 20 steps of a small fit of the torus above (seed 0, LLVM backend), per
 # activation and GEMM. "drjit" (dr.matmul) was recorded before the fit moved onto the neural core (drskel.nn):
 # the move changed no bit. "blas" was recorded when the core's GEMMs moved to numpy's BLAS (drskel.nn.gemm), a
-# deliberate change of rounding (the FD tests and the PyTorch gradient cross-check stay green).
-# The digests depend on the CPU's vector width (Dr.Jit's kernels, GEMM kernels): recorded on an AVX-512 x86-64
-# machine; elsewhere the test skips rather than compare another machine's rounding.
+# deliberate change of rounding (the FD tests and the PyTorch gradient cross-check stay green). "auto" runs this
+# fit's 1024-point products on dr.matmul (below drskel.nn.gemm.BLAS_FROM): the "drjit" digests.
+# The digests depend on the CPU (Dr.Jit compiles its kernels for the host's vector width; OpenBLAS picks its
+# kernels by CPU model), so they are kept per CPU: the first set from an AVX-512 x86-64 machine, the second from
+# the AMD EPYC (family 25, model 1, AVX2) the CI runs on; elsewhere the test skips rather than compare another
+# machine's rounding.
 RECORDED_WEIGHTS = {
-    ("drjit", "sine"): "9c0103bd3326cc6fc96d5b594197f980374250d67dd9bb9218e91246c0e218c2",
-    ("drjit", "relu"): "85339ff1edb1de6119cbf619f911e233ebc3fef7ee5cce50467e15988d2a1974",
-    ("drjit", "softplus"): "92163fe9ec57602f160440d95858354ffef8332ab98bf8e9b31bd15399caed17",
-    ("blas", "sine"): "9c2f34838d1875766a0070a335158bfdf599764dbb83ab437064f351c60cbea2",
-    ("blas", "relu"): "58f99599b5c8cb76e841b86311a2b8fb4a8a8fef8c6d17091ecf3d88c9dddac2",
-    ("blas", "softplus"): "0b2776adec8d5e4692be11c985d1a998519bde6b922a1f442336c94173cd43f2",
+    "avx512": {
+        ("drjit", "sine"): "9c0103bd3326cc6fc96d5b594197f980374250d67dd9bb9218e91246c0e218c2",
+        ("drjit", "relu"): "85339ff1edb1de6119cbf619f911e233ebc3fef7ee5cce50467e15988d2a1974",
+        ("drjit", "softplus"): "92163fe9ec57602f160440d95858354ffef8332ab98bf8e9b31bd15399caed17",
+        ("blas", "sine"): "9c2f34838d1875766a0070a335158bfdf599764dbb83ab437064f351c60cbea2",
+        ("blas", "relu"): "58f99599b5c8cb76e841b86311a2b8fb4a8a8fef8c6d17091ecf3d88c9dddac2",
+        ("blas", "softplus"): "0b2776adec8d5e4692be11c985d1a998519bde6b922a1f442336c94173cd43f2",
+    },
+    "AuthenticAMD family 25 model 1": {
+        ("drjit", "sine"): "5b2cfbf7cdd401486e441e797e8abdf49008844126c122df98a217a97e4429f9",
+        ("drjit", "relu"): "f5b9baa280669e1ad718d4e55072f60586484715aba4b15472cc53dc67b915ef",
+        ("drjit", "softplus"): "09c083743d5aa543e860af963d7a04ca91f4315119dc0e45f33b41e75cc32249",
+        ("blas", "sine"): "f0b598cb23319d7579f24f8eb3625358bd2b0daa9a727a840410b47374ced422",
+        ("blas", "relu"): "84179854f74b38b28e4e829180cd4eee537289374009988075ff61781761545a",
+        ("blas", "softplus"): "22f45c2efee9d112dd112dc1ad32797e0ed225b817e1029bab946f841a44e3ff",
+    },
 }
 
 
-def _avx512() -> bool:
+def _cpu_key() -> str:
+    """"avx512" on an AVX-512 x86-64 CPU, else "<vendor> family <f> model <m>" from /proc/cpuinfo."""
     try:
-        return " avx512f " in " " + open("/proc/cpuinfo").read().replace("\n", " ") + " "
+        text = open("/proc/cpuinfo").read()
     except OSError:
-        return False
+        return "unknown"
+    fields = dict(line.split(":", 1) for line in text.split("\n\n")[0].splitlines() if ":" in line)
+    fields = {key.strip(): value.strip() for key, value in fields.items()}
+    if "avx512f" in fields.get("flags", "").split():
+        return "avx512"
+    return f"{fields.get('vendor_id')} family {fields.get('cpu family')} model {fields.get('model')}"
 
 
-@pytest.mark.parametrize("gemm,activation", sorted(RECORDED_WEIGHTS))
+@pytest.mark.parametrize("gemm,activation", [(g, a) for g in ("drjit", "blas", "auto") for a in ("relu", "sine", "softplus")])
 def test_weights_are_bit_identical_to_the_recorded_digest(torus, gemm, activation, active_backend):
     import hashlib
 
     from drskel.runtime import backend
 
-    if active_backend.name != "llvm" or not _avx512():
-        pytest.skip("the digests were recorded on the LLVM backend of an AVX-512 CPU")
+    recorded = RECORDED_WEIGHTS.get(_cpu_key())
+    if active_backend.name != "llvm" or recorded is None:
+        pytest.skip(f"digests are recorded for the LLVM backend of {', '.join(RECORDED_WEIGHTS)}, not {_cpu_key()}")
     cloud, norm = torus
     extra = dict(activation="relu", tv=False) if activation == "relu" else dict(activation=activation)
     config = FitConfig(steps=20, batch_surface=1024, batch_box=1024, learning_points=256, **extra)
@@ -138,4 +158,4 @@ def test_weights_are_bit_identical_to_the_recorded_digest(torus, gemm, activatio
         params = fit_field(cloud, config, norm).field.params
     finally:
         backend.init(active_backend.name, active_backend.threads, active_backend.gemm)
-    assert hashlib.sha256(params.tobytes()).hexdigest() == RECORDED_WEIGHTS[gemm, activation]
+    assert hashlib.sha256(params.tobytes()).hexdigest() == recorded["drjit" if gemm == "auto" else gemm, activation]

@@ -5,8 +5,11 @@ On the LLVM backend Dr.Jit's ``dr.matmul`` runs the step's shapes ((N x 64)(64 x
 brings runs them at the machine's sgemm rate. :func:`matmul` is a differentiable op whose forward and backward
 products call that BLAS on Dr.Jit's own host memory (zero-copy: numpy views of evaluated Dr.Jit arrays, the
 result written in place into a Dr.Jit array), while the elementwise work between GEMMs stays fused in Dr.Jit
-kernels. Which one runs is the backend's choice (:mod:`drskel.runtime.backend`, ``gemm``): ``dr.matmul`` unless
-``blas`` is asked for (LLVM only), see ``backend.init`` for the measurements behind the rule.
+kernels. Which one runs is the backend's choice (:mod:`drskel.runtime.backend`, ``gemm``): ``blas`` or ``drjit``
+for every product, or ``auto`` (the default; on CUDA it is ``drjit``), which on the LLVM backend runs a product on
+BLAS when its long side (the rows of a tall product, the shared dimension of a weight gradient, the points of a
+column sum) reaches :data:`BLAS_FROM`, on ``dr.matmul`` below: the choice depends on shapes only, so a seed gives
+the same weights at any thread count.
 
 Threads: BLAS itself runs on one thread, and drskel splits a product into blocks run by a small pool of Python
 threads (numpy releases the GIL): a tall product by rows, a weight gradient (a short, wide output with a long
@@ -35,6 +38,18 @@ flops = 0
 def _host(tensor) -> np.ndarray:
     """A numpy view of an (evaluated) Dr.Jit LLVM tensor's memory."""
     return np.asarray(tensor)
+
+
+#: ``auto``: the long side from which a product runs on BLAS. Below it (batches of ~4k points and fewer: the
+#: default fits' 2048) ``dr.matmul`` is as fast on one thread and faster on two, where the per-product cost of
+#: handing blocks to a helper thread and parking Dr.Jit's workers is not repaid; measured in docs/benchmarks.md.
+BLAS_FROM = 6144
+
+
+def on_blas(long_side: int) -> bool:
+    """Whether a product whose long side is ``long_side`` runs on BLAS under the backend's ``gemm`` choice."""
+    choice = backend.current().gemm
+    return choice == "blas" or (choice == "auto" and long_side >= BLAS_FROM)
 
 
 #: Rows per block of a tall product, about (products of fewer rows run whole).
@@ -234,7 +249,7 @@ class BlasAffine(BlasMatmul):
 
 def matmul(a, b, Bt: bool = False):
     """``a @ b`` (``a @ b.T`` with ``Bt``) for 2-D tensors, differentiable, by the backend's GEMM."""
-    if backend.current().gemm != "blas":
+    if not on_blas(a.shape[0]):
         return dr.matmul(a, b, Bt=Bt)
     need_a, need_b = dr.grad_enabled(a), dr.grad_enabled(b)
     if not (need_a or need_b):
@@ -245,7 +260,7 @@ def matmul(a, b, Bt: bool = False):
 
 def column_sum(grad):
     """The column sums of an (N, n) tensor as a (1, n) row: a fixed-order reduction (BroadcastRows' gradient)."""
-    if backend.current().gemm != "blas":
+    if not on_blas(grad.shape[0]):
         # Dr.Jit's axis-0 reduction runs one sequential loop per column; its GEMM is tiled and parallel.
         return dr.matmul(dr.full(type(grad), 1.0, (1, grad.shape[0])), grad)
     dr.eval(grad)
@@ -256,7 +271,7 @@ def column_sum(grad):
 
 def affine(a, b, bias):
     """``a @ b.T + bias`` for 2-D tensors and a (1, n) bias row, differentiable, by the backend's GEMM."""
-    if backend.current().gemm != "blas":
+    if not on_blas(a.shape[0]):
         return dr.matmul(a, b, Bt=True) + broadcast_rows(bias, a.shape[0])
     need = dr.grad_enabled(a), dr.grad_enabled(b), dr.grad_enabled(bias)
     if not any(need):

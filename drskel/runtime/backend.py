@@ -155,7 +155,8 @@ class Backend:
         The LLVM library in use (LLVM backend only).
     gemm : str
         Who runs the neural core's matrix products (:mod:`drskel.nn.gemm`): ``"blas"`` (numpy's BLAS on
-        Dr.Jit's host memory, the LLVM default) or ``"drjit"`` (``dr.matmul``, the CUDA default).
+        Dr.Jit's host memory), ``"drjit"`` (``dr.matmul``, the CUDA default) or ``"auto"`` (the LLVM default:
+        each product by its size, :func:`drskel.nn.gemm.on_blas`).
     """
 
     name: str
@@ -260,11 +261,11 @@ def init(backend: str = "auto", threads: int | None = None, gemm: str = "auto") 
     threads : int, optional
         LLVM worker threads; default: all cores. The BLAS GEMMs run on as many (:mod:`drskel.nn.gemm`).
     gemm : {"auto", "blas", "drjit"}
-        Who runs the neural core's GEMMs (:mod:`drskel.nn.gemm`). ``auto`` is ``drjit`` (``dr.matmul``), the
-        documented rule from the measurements in docs/benchmarks.md: numpy's BLAS makes the SDF step 1.2x faster
-        on one LLVM thread but 1.2x slower on two (the second core stays busy in Dr.Jit's pool while BLAS runs),
-        and choosing by the thread count would break the rule that a seed gives the same weights at any thread
-        count. ``blas`` is for one-thread work (e.g. a batch worker); the choice changes rounding only.
+        Who runs the neural core's GEMMs (:mod:`drskel.nn.gemm`). ``auto`` on LLVM: BLAS for the products of
+        large batches (a long side of at least ``drskel.nn.gemm.BLAS_FROM``), ``dr.matmul`` for the rest — a rule
+        on shapes, never on the thread count, so that a seed gives the same weights at any thread count
+        (measurements: docs/benchmarks.md, "Training step"); on CUDA ``drjit``. ``blas`` and ``drjit`` force one
+        for every product; the choice changes rounding only.
     """
     global _CURRENT
     if backend not in BACKENDS:
@@ -285,8 +286,8 @@ def init(backend: str = "auto", threads: int | None = None, gemm: str = "auto") 
         raise ValueError(f"gemm: expected one of {', '.join(GEMMS)}, got {gemm!r}")
     if threads is not None:
         dr.set_thread_count(threads)
-    chosen = "drjit" if gemm == "auto" else gemm
-    if chosen == "blas":
+    chosen = "drjit" if gemm == "auto" and name == "cuda" else gemm
+    if chosen in ("blas", "auto"):
         if name != "llvm":
             raise BackendError("gemm='blas' runs on host memory: it needs the LLVM backend; use gemm='drjit' on CUDA.")
         _limit_blas_threads()
