@@ -77,12 +77,26 @@ def test_extents_are_input_coordinates_of_the_in_plane_axes(stack):
     assert [(i.column_axis, i.row_axis) for i in stack.images[:3]] == [("y", "z"), ("x", "z"), ("x", "y")]
 
 
-def test_batch_padding_does_not_change_values(sphere, stack):
-    # 3 * 48^2 + 32^2 = 7936 points: one padded batch vs eight batches of 1000, the last one padded
-    whole = evaluate_slices(sphere, stack.specs, batch_size=10_000)
-    for a, b in zip(whole.images, stack.images):
+@pytest.mark.parametrize("gemm", ["drjit", "blas"])
+def test_batch_padding_does_not_change_values(sphere, stack, gemm, active_backend):
+    # 3 * 48^2 + 32^2 = 7936 points: one padded batch vs eight batches of 1000, the last one padded. One GEMM for
+    # both: under "auto" the two batch sizes fall on either side of BLAS_FROM. dr.matmul computes each row alike in
+    # any batch; BLAS splits the 10k batch into row blocks, whose products round differently from the 1000-row
+    # ones (float32; |H grad u|, SIREN's second derivative, amplifies it to ~7e-5 relative).
+    rtol = 1e-5 if gemm == "drjit" else 2e-4
+    from drskel.runtime import backend
+
+    if gemm == "blas" and active_backend.name != "llvm":
+        pytest.skip("the BLAS GEMMs run on the LLVM backend")
+    try:
+        backend.init(active_backend.name, active_backend.threads, gemm)
+        whole = evaluate_slices(sphere, stack.specs, batch_size=10_000)
+        parts = evaluate_slices(sphere, stack.specs, batch_size=1000)
+    finally:
+        backend.init(active_backend.name, active_backend.threads, active_backend.gemm)
+    for a, b in zip(whole.images, parts.images):
         for name in ("u", "grad_norm", "tv"):
-            np.testing.assert_allclose(getattr(a, name), getattr(b, name), rtol=1e-5, atol=1e-6)
+            np.testing.assert_allclose(getattr(a, name), getattr(b, name), rtol=rtol, atol=1e-6)
 
 
 def test_exr_round_trip_with_openexr(tmp_path, stack):

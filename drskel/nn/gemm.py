@@ -40,10 +40,11 @@ def _host(tensor) -> np.ndarray:
     return np.asarray(tensor)
 
 
-#: ``auto``: the long side from which a product runs on BLAS. Below it (batches of ~4k points and fewer: the
-#: default fits' 2048) ``dr.matmul`` is as fast on one thread and faster on two, where the per-product cost of
-#: handing blocks to a helper thread and parking Dr.Jit's workers is not repaid; measured in docs/benchmarks.md.
-BLAS_FROM = 6144
+#: ``auto``: the long side from which a product runs on BLAS. Below it (the default fits' 2048-point batches)
+#: ``dr.matmul`` is faster on two threads, where the per-product cost of calling BLAS from Python, handing blocks
+#: to a helper thread and parking Dr.Jit's workers is not repaid; from 4096 points BLAS is faster on one and two
+#: threads (docs/benchmarks.md, "Training step").
+BLAS_FROM = 3072
 
 
 def on_blas(long_side: int) -> bool:
