@@ -290,14 +290,15 @@ def test_blas_products_are_the_same_at_any_thread_count(shape):
     np.testing.assert_allclose(outs[0], A.astype(np.float64) @ B.astype(np.float64), rtol=1e-4, atol=1e-3 * np.sqrt(k))
 
 
-def test_both_gemms_give_the_same_jets(active_backend):
+@pytest.mark.parametrize("count", [50, 3000])  # products run whole / in row blocks (gemm.ROW_BLOCK)
+def test_both_gemms_give_the_same_jets(active_backend, count):
     """The BLAS op and dr.matmul agree (float64) on values and parameter gradients of a loss of every jet."""
     from drskel.runtime import backend
 
     if active_backend.name != "llvm":
         pytest.skip("the BLAS GEMMs run on the LLVM backend")
     spec, params = random_net("sine", in_dim=3, out_dim=3, width=16, depth=3, seed=5)
-    x = points(50, 3)
+    x = points(count, 3)
     results = {}
     try:
         for which in ("blas", "drjit"):
