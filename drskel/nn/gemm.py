@@ -139,14 +139,20 @@ SERIAL_BELOW = 1 << 23
 def _blas(A: np.ndarray, B: np.ndarray, out: np.ndarray, threads: int, bias: np.ndarray | None = None) -> None:
     """out = A B (+ bias, a row added to every row) on ``threads`` threads, the blocking independent of ``threads``."""
     tasks, finish = _blocks(A, B, out, bias)
-    if threads <= 1 or len(tasks) < 2 or A.shape[0] * A.shape[1] * B.shape[1] < SERIAL_BELOW:
+    _execute(tasks, A.shape[0] * A.shape[1] * B.shape[1], threads)
+    if finish is not None:
+        finish()
+
+
+def _execute(tasks: list, multiply_adds: int, threads: int) -> None:
+    """Run a product's pieces: on the calling thread when small or unsplit, else on ``threads`` threads with
+    Dr.Jit's workers parked."""
+    if threads <= 1 or len(tasks) < 2 or multiply_adds < SERIAL_BELOW:
         for task in tasks:
             task()
     else:
         with _dr_workers_parked():
             _run(tasks, threads)
-    if finish is not None:
-        finish()
 
 
 def _blocks(A: np.ndarray, B: np.ndarray, out: np.ndarray, bias: np.ndarray | None):
@@ -180,17 +186,33 @@ def _blocks(A: np.ndarray, B: np.ndarray, out: np.ndarray, bias: np.ndarray | No
 
 def _product(a, b, transpose_a: bool, transpose_b: bool, bias=None):
     """a^(T?) b^(T?) (+ a (1, n) bias row) into a fresh Dr.Jit tensor, by numpy's BLAS, without copies."""
+    return _products([(a, b, transpose_a, transpose_b, bias)])[0]
+
+
+def _products(specs: list) -> list:
+    """Several independent products ``(a, b, transpose_a, transpose_b, bias)`` in one parallel region: their
+    pieces share the threads (better balanced) and Dr.Jit's workers are parked once. Each product's blocks are
+    those it has alone, so the results are the same bits."""
     global flops
-    A, B = _host(a), _host(b)
-    A = A.T if transpose_a else A
-    B = B.T if transpose_b else B
-    out = dr.empty(type(a), (A.shape[0], B.shape[1]))
-    if bias is not None:
-        dr.eval(bias)
-    dr.eval(out)
-    _blas(A, B, _host(out), backend.current().threads, None if bias is None else _host(bias))
-    flops += 2 * A.shape[0] * A.shape[1] * B.shape[1]
-    return out
+    outs, tasks, finishes, multiply_adds = [], [], [], 0
+    for a, b, transpose_a, transpose_b, bias in specs:
+        A, B = _host(a), _host(b)
+        A = A.T if transpose_a else A
+        B = B.T if transpose_b else B
+        out = dr.empty(type(a), (A.shape[0], B.shape[1]))
+        if bias is not None:
+            dr.eval(bias)
+        dr.eval(out)
+        pieces, finish = _blocks(A, B, _host(out), None if bias is None else _host(bias))
+        outs.append(out)
+        tasks += pieces
+        finishes += [finish] if finish is not None else []
+        multiply_adds += A.shape[0] * A.shape[1] * B.shape[1]
+    _execute(tasks, multiply_adds, backend.current().threads)
+    for finish in finishes:
+        finish()
+    flops += 2 * multiply_adds
+    return outs
 
 
 class BlasMatmul(dr.CustomOp):
@@ -204,17 +226,20 @@ class BlasMatmul(dr.CustomOp):
     def forward(self):
         da, db = self.grad_in("a"), self.grad_in("b")
         dr.eval(da, db)
-        grad = _product(da, self.b, False, self.transpose_b) + _product(self.a, db, False, self.transpose_b)
-        self.set_grad_out(grad)
+        one, two = _products([(da, self.b, False, self.transpose_b, None), (self.a, db, False, self.transpose_b, None)])
+        self.set_grad_out(one + two)
 
     def backward(self):
         grad = self.grad_out()
         dr.eval(grad)
         need_a, need_b = self.need
+        specs = {}
         if need_a:  # dA = G B^T (C = A B) or G B (C = A B^T)
-            self.set_grad_in("a", _product(grad, self.b, False, not self.transpose_b))
+            specs["a"] = (grad, self.b, False, not self.transpose_b, None)
         if need_b:  # dB = A^T G (C = A B) or G^T A (C = A B^T)
-            self.set_grad_in("b", _product(grad, self.a, True, False) if self.transpose_b else _product(self.a, grad, True, False))
+            specs["b"] = (grad, self.a, True, False, None) if self.transpose_b else (self.a, grad, True, False, None)
+        for name, value in zip(specs, _products(list(specs.values()))):
+            self.set_grad_in(name, value)
 
     def name(self):
         return "BlasMatmul"
