@@ -41,7 +41,7 @@ def rss_mib() -> float:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
 
 
-def drskel_worker(points: int, threads: int, steps: int, warmup: int, gemm: str = "auto") -> dict:
+def drskel_worker(points: int, threads: int, steps: int, warmup: int, gemm: str = "auto", profile: bool = False) -> dict:
     import numpy as np
 
     import drskel  # noqa: F401
@@ -66,16 +66,37 @@ def drskel_worker(points: int, threads: int, steps: int, warmup: int, gemm: str 
     baseline = rss_mib()
     from drskel.nn import gemm
 
-    stamps, flop_counts = [], []
+    stamps, flop_counts, kernel_ms, blas_ms = [], [], [], []
+    blas_seconds = [0.0]
+    if profile:  # time the BLAS regions; Dr.Jit's kernel history gives each kernel's time
+        import drjit as dr
+
+        execute = gemm._execute
+
+        def timed_execute(*args):
+            start = time.perf_counter()
+            execute(*args)
+            blas_seconds[0] += time.perf_counter() - start
+
+        gemm._execute = timed_execute
 
     def stamp(step, row):
         stamps.append(time.perf_counter())
         flop_counts.append(gemm.flops)
+        if profile and step >= warmup - 1:
+            if step == warmup - 1:
+                dr.set_flag(dr.JitFlag.KernelHistory, True)
+            else:
+                kernel_ms.append(sum(k.get("execution_time", 0.0) for k in dr.kernel_history()))
+                blas_ms.append(1e3 * blas_seconds[0])
+            dr.kernel_history()
+            blas_seconds[0] = 0.0
 
     fit_field(cloud, config, callback=stamp)
     times = [b - a for a, b in zip(stamps[warmup:], stamps[warmup + 1 :])]
     step_flops = (flop_counts[-1] - flop_counts[warmup]) / max(len(times), 1)
-    return {
+    extra = {"kernel_ms": statistics.median(kernel_ms), "blas_ms": statistics.median(blas_ms)} if profile else {}
+    return extra | {
         "impl": "drskel",
         "backend": be.name,
         "points": points,
@@ -158,11 +179,14 @@ def main() -> int:
     parser.add_argument("--gemm", nargs="+", default=["auto", "blas", "drjit"], choices=("auto", "blas", "drjit"),
                         help="who runs the core's GEMMs (drskel.nn.gemm; auto, the default, by product size); "
                              "several: each, in the same run")
+    parser.add_argument("--profile", action="store_true",
+                        help="also print where each drskel step's time goes: Dr.Jit's kernels (its kernel history), "
+                             "the BLAS regions (a timer) and the rest (Python, launches); the history costs a little")
     parser.add_argument("--worker", nargs=3, type=int, metavar=("POINTS", "THREADS", "STEPS"), help=argparse.SUPPRESS)
     parser.add_argument("--worker-gemm", default="auto", help=argparse.SUPPRESS)
     args = parser.parse_args()
     if args.worker:
-        print(json.dumps(drskel_worker(*args.worker, warmup=args.warmup, gemm=args.worker_gemm)))
+        print(json.dumps(drskel_worker(*args.worker, warmup=args.warmup, gemm=args.worker_gemm, profile=args.profile)))
         return 0
 
     from bench_gemm import cpu_model
@@ -186,7 +210,7 @@ def main() -> int:
             step_gflop = None  # the step's GEMM work, the same whoever runs it: counted on BLAS (blas runs first)
             for gemm in sorted(args.gemm, key=lambda g: g != "blas"):
                 ours = run_json([sys.executable, __file__, "--warmup", str(args.warmup), "--worker", str(points), str(threads),
-                                 str(steps), "--worker-gemm", gemm])
+                                 str(steps), "--worker-gemm", gemm] + (["--profile"] if args.profile else []))
                 our_mem = ours["peak_rss_mib"] - ours["baseline_rss_mib"]
                 line = f"{points:>7} {threads:>3} {gemm:>5} | {ours['ms_per_step']:>9.1f} {our_mem:>6.0f} "
                 if gemm == "blas":
@@ -201,6 +225,10 @@ def main() -> int:
                     line += (f" {theirs['ms_per_step']:>9.1f} {their_mem:>6.0f} | {theirs['ms_per_step'] / ours['ms_per_step']:>7.2f}x"
                              f" {our_mem / max(their_mem, 1e-9):>9.2f}")
                 print(line, flush=True)
+                if args.profile:
+                    rest = ours["ms_per_step"] - ours["kernel_ms"] - ours["blas_ms"]
+                    print(f"{'':>17} | kernels {ours['kernel_ms']:.1f} ms, BLAS {ours['blas_ms']:.1f} ms, rest {rest:.1f} ms "
+                          "(medians; profiled)", flush=True)
     return 0
 
 
