@@ -12,12 +12,14 @@ column sum) reaches :data:`BLAS_FROM`, on ``dr.matmul`` below: the choice depend
 the same weights at any thread count.
 
 Threads: BLAS itself runs on one thread, and drskel splits a product into blocks run by a small pool of Python
-threads (numpy releases the GIL): a tall product by rows, a weight gradient (a short, wide output with a long
-inner dimension K) into K-chunks of a fixed size whose partial products are summed in chunk order. So results do
-not depend on the thread count (the blocks, not the threads, fix the order of every sum), and waiting threads
-sleep instead of spinning: OpenBLAS's own threads busy-wait between products, which under shared cores made a
-2-thread step 10x slower. Dr.Jit's own worker threads poll for work for a while after each kernel, so they are
-stopped while the blocks run (:func:`_dr_workers_parked`).
+threads (numpy releases the GIL): a tall product into an even number of equal row blocks, a weight gradient (a
+short, wide output with a long inner dimension K) into an even number of equal K-chunks whose partial products
+are summed in chunk order, both fixed by the shape (:func:`_edges`). So results do not depend on the thread count
+(the blocks, not the threads, fix the order of every sum), and waiting threads sleep instead of spinning:
+OpenBLAS's own threads busy-wait between products, which under shared cores made a 2-thread step 10x slower.
+Dr.Jit's own worker threads poll for work for a while after each kernel, so they are stopped while the blocks run
+(:func:`_dr_workers_parked`); a backward's two products share one such region. Small products run whole on the
+calling thread (:data:`SERIAL_BELOW`). A hidden layer's bias row is added block by block (:func:`affine`).
 """
 
 from __future__ import annotations
@@ -138,9 +140,19 @@ SERIAL_BELOW = 1 << 23
 
 def _blas(A: np.ndarray, B: np.ndarray, out: np.ndarray, threads: int, bias: np.ndarray | None = None) -> None:
     """out = A B (+ bias, a row added to every row) on ``threads`` threads, the blocking independent of ``threads``."""
-    tasks, finish = _blocks(A, B, out, bias)
-    _execute(tasks, A.shape[0] * A.shape[1] * B.shape[1], threads)
-    if finish is not None:
+    _blas_all([(A, B, out, bias)], threads)
+
+
+def _blas_all(products: list, threads: int) -> None:
+    """Independent host products ``(A, B, out, bias)`` in one parallel region (see :func:`_products`)."""
+    tasks, finishes, multiply_adds = [], [], 0
+    for A, B, out, bias in products:
+        pieces, finish = _blocks(A, B, out, bias)
+        tasks += pieces
+        finishes += [finish] if finish is not None else []
+        multiply_adds += A.shape[0] * A.shape[1] * B.shape[1]
+    _execute(tasks, multiply_adds, threads)
+    for finish in finishes:
         finish()
 
 
@@ -194,7 +206,7 @@ def _products(specs: list) -> list:
     pieces share the threads (better balanced) and Dr.Jit's workers are parked once. Each product's blocks are
     those it has alone, so the results are the same bits."""
     global flops
-    outs, tasks, finishes, multiply_adds = [], [], [], 0
+    outs, host = [], []
     for a, b, transpose_a, transpose_b, bias in specs:
         A, B = _host(a), _host(b)
         A = A.T if transpose_a else A
@@ -203,15 +215,10 @@ def _products(specs: list) -> list:
         if bias is not None:
             dr.eval(bias)
         dr.eval(out)
-        pieces, finish = _blocks(A, B, _host(out), None if bias is None else _host(bias))
         outs.append(out)
-        tasks += pieces
-        finishes += [finish] if finish is not None else []
-        multiply_adds += A.shape[0] * A.shape[1] * B.shape[1]
-    _execute(tasks, multiply_adds, backend.current().threads)
-    for finish in finishes:
-        finish()
-    flops += 2 * multiply_adds
+        host.append((A, B, _host(out), None if bias is None else _host(bias)))
+        flops += 2 * A.shape[0] * A.shape[1] * B.shape[1]
+    _blas_all(host, backend.current().threads)
     return outs
 
 
