@@ -239,14 +239,19 @@ class BlasMatmul(dr.CustomOp):
     def backward(self):
         grad = self.grad_out()
         dr.eval(grad)
+        specs = self._gradient_products(grad)
+        for name, value in zip(specs, _products(list(specs.values()))):  # one parallel region
+            self.set_grad_in(name, value)
+
+    def _gradient_products(self, grad) -> dict:
+        """The backward's products by input name."""
         need_a, need_b = self.need
         specs = {}
         if need_a:  # dA = G B^T (C = A B) or G B (C = A B^T)
             specs["a"] = (grad, self.b, False, not self.transpose_b, None)
         if need_b:  # dB = A^T G (C = A B) or G^T A (C = A B^T)
             specs["b"] = (grad, self.a, True, False, None) if self.transpose_b else (self.a, grad, True, False, None)
-        for name, value in zip(specs, _products(list(specs.values()))):
-            self.set_grad_in(name, value)
+        return specs
 
     def name(self):
         return "BlasMatmul"
@@ -271,10 +276,13 @@ class BlasAffine(BlasMatmul):
         grad = _product(da, self.b, False, True) + _product(self.a, db, False, True)
         self.set_grad_out(grad + broadcast_rows(dbias, grad.shape[0]))
 
-    def backward(self):
-        super().backward()
-        if self.need_bias:
-            self.set_grad_in("bias", column_sum(self.grad_out()))
+    def _gradient_products(self, grad) -> dict:
+        specs = super()._gradient_products(grad)
+        if self.need_bias:  # the column sums, as column_sum computes them, in the same region
+            ones = dr.full(type(grad), 1.0, (1, grad.shape[0]))
+            dr.eval(ones)
+            specs["bias"] = (ones, grad, False, False, None)
+        return specs
 
     def name(self):
         return "BlasAffine"
