@@ -66,8 +66,9 @@ def _edges(length: int, piece: int) -> list[int]:
     """Edges of an even number of equal pieces (multiples of 16) of at most about ``piece``: two from ``piece`` on,
     so that two threads share any split product evenly (a third, short block had left one idle). Depends on the
     length only, never on the thread count."""
-    count = 2 * -(-length // (2 * piece))
-    size = -(-(-(-length // count)) // 16) * 16
+    count = 2 * -(-length // (2 * piece))  # ceil(length / (2 piece)) pairs
+    size = -(-length // count)  # ceil(length / count) ...
+    size = -(-size // 16) * 16  # ... rounded up to a multiple of 16
     return [*range(0, length, size), length]
 
 
@@ -226,15 +227,23 @@ class BlasMatmul(dr.CustomOp):
     """C = A B (or A B^T), its forward and backward products by BLAS."""
 
     def eval(self, a, b, transpose_b: bool, need_a: bool, need_b: bool):
-        dr.eval(a, b)
-        self.a, self.b, self.transpose_b, self.need = a, b, transpose_b, (need_a, need_b)
+        self._keep(a, b, transpose_b, need_a, need_b)
         return _product(a, b, False, transpose_b)
 
+    def _keep(self, a, b, transpose_b: bool, need_a: bool, need_b: bool) -> None:
+        """The (evaluated) inputs and what the derivative passes need of them."""
+        dr.eval(a, b)
+        self.a, self.b, self.transpose_b, self.need = a, b, transpose_b, (need_a, need_b)
+
     def forward(self):
+        self.set_grad_out(self._tangent())
+
+    def _tangent(self):
+        """dC = dA B^(T) + A dB^(T), both products in one parallel region."""
         da, db = self.grad_in("a"), self.grad_in("b")
         dr.eval(da, db)
         one, two = _products([(da, self.b, False, self.transpose_b, None), (self.a, db, False, self.transpose_b, None)])
-        self.set_grad_out(one + two)
+        return one + two
 
     def backward(self):
         grad = self.grad_out()
@@ -266,22 +275,18 @@ class BlasAffine(BlasMatmul):
     """
 
     def eval(self, a, b, bias, need_a: bool, need_b: bool, need_bias: bool):
-        dr.eval(a, b)
-        self.a, self.b, self.transpose_b, self.need, self.need_bias = a, b, True, (need_a, need_b), need_bias
+        self._keep(a, b, True, need_a, need_b)
+        self.need_bias = need_bias
         return _product(a, b, False, True, bias)
 
     def forward(self):
-        da, db, dbias = self.grad_in("a"), self.grad_in("b"), self.grad_in("bias")
-        dr.eval(da, db, dbias)
-        grad = _product(da, self.b, False, True) + _product(self.a, db, False, True)
-        self.set_grad_out(grad + broadcast_rows(dbias, grad.shape[0]))
+        tangent = self._tangent()
+        self.set_grad_out(tangent + broadcast_rows(self.grad_in("bias"), tangent.shape[0]))
 
     def _gradient_products(self, grad) -> dict:
         specs = super()._gradient_products(grad)
-        if self.need_bias:  # the column sums, as column_sum computes them, in the same region
-            ones = dr.full(type(grad), 1.0, (1, grad.shape[0]))
-            dr.eval(ones)
-            specs["bias"] = (ones, grad, False, False, None)
+        if self.need_bias:  # in the same region
+            specs["bias"] = _column_sum_product(grad)
         return specs
 
     def name(self):
@@ -305,9 +310,14 @@ def column_sum(grad):
         # Dr.Jit's axis-0 reduction runs one sequential loop per column; its GEMM is tiled and parallel.
         return dr.matmul(dr.full(type(grad), 1.0, (1, grad.shape[0])), grad)
     dr.eval(grad)
+    return _product(*_column_sum_product(grad))
+
+
+def _column_sum_product(grad) -> tuple:
+    """The BLAS product ``(ones, grad, ...)`` of :func:`_products` that gives the column sums of ``grad``."""
     ones = dr.full(type(grad), 1.0, (1, grad.shape[0]))
     dr.eval(ones)
-    return _product(ones, grad, False, False)
+    return ones, grad, False, False, None
 
 
 def affine(a, b, bias):
