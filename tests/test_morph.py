@@ -21,6 +21,7 @@ from drskel.morph.model import (
     field_spec,
     load_morph,
     velocity,
+    velocity_and_jacobian,
     velocity_divergence,
     velocity_spec,
 )
@@ -102,8 +103,16 @@ def test_velocity_and_its_divergence_match_finite_differences(method, dim):
             fv = to_numpy(field_jet(f_spec, f, x, t).value)
             beta = 1.0 - np.exp(-0.1 * fv ** 2)
             assert_close(V, curl + beta[:, None] * E[:, -1, :], what="curl D + beta grad u")
-    # div V from the second-order jets against the FD trace of V's Jacobian
+    # V's Jacobian from the second-order jets (and V from them) against FD of V
     fj = field_jet(f_spec, f, x, t, second_order=True)
+    layers = jets.unflatten(v_spec, flat64(v))
+    V2, J = velocity_and_jacobian(method, dim, v_spec, layers, tensor64(x), tensor64(t), fj)
+    assert_close(to_numpy(V2), V, rtol=1e-12, atol=1e-12, what="V from the second-order jet")
+    E = jacobian_fd(lambda p: velocity_at(method, dim, f_spec, v_spec, f, v, p, t), x)  # E[n, k, i] = d_i V_k
+    for i in range(dim):
+        for k in range(dim):
+            assert_close(J[i][k], E[:, k, i], rtol=1e-5, atol=1e-6, what=f"d_{i} V_{k}")
+    # div V (its trace) against the FD trace of V's Jacobian
     div = to_numpy(velocity_divergence(method, dim, v_spec, jets.unflatten(v_spec, flat64(v)), tensor64(x),
                                        tensor64(t), fj))
     fd = np.trace(jacobian_fd(lambda p: velocity_at(method, dim, f_spec, v_spec, f, v, p, t), x), axis1=1, axis2=2)
@@ -165,7 +174,7 @@ def test_parameter_gradient_of_each_loss_term(method, dim, ends):
     """With exact ends the Dirichlet and Neumann terms are not built (they vanish identically)."""
     f_spec, v_spec, f, v = nets(method, dim, seed=6)
     params = f if v is None else np.concatenate([f, v])
-    config = MorphConfig(method=method, ends=ends)
+    config = MorphConfig(method=method, ends=ends, w_killing=0.0 if method == "nise" else 1.0)
     batch = batch64(method, dim, ends=ends)
     split = f_spec.param_count
 
@@ -178,7 +187,8 @@ def test_parameter_gradient_of_each_loss_term(method, dim, ends):
             return total if name == "total" else terms[name]
         return loss
 
-    names = [name for name in losses.TERMS if ends == "learned" or name not in ("dirichlet", "neumann")]
+    names = [name for name in losses.TERMS if (ends == "learned" or name not in ("dirichlet", "neumann"))
+             and (method != "nise" or name != "killing")]
     assert set(morph_loss(config, dim, f_spec, v_spec, flat64(f), None if v is None else flat64(v), batch)[1]) \
         == set(names)
     for name in (*names, "total"):
@@ -210,10 +220,25 @@ def test_level_set_weight_ramp_and_its_parameter_gradient():
     total, terms = loss(flat64(params))
     weights = {"lse": config.lse_weight(37), "dirichlet": config.w_dirichlet, "neumann": config.w_neumann,
                "eikonal": config.w_eikonal, "kinetic": config.w_kinetic}
-    expected = sum(weights[name] * float(terms[name].array[0]) for name in losses.TERMS)
+    expected = sum(weights[name] * float(terms[name].array[0]) for name in terms)
+    assert set(terms) == set(losses.TERMS) - {"killing"}  # not built at w_killing 0
     assert np.isclose(float(total.array[0]), expected, rtol=1e-12)
     check_parameter_gradient(lambda flat: loss(flat)[0], params, count=12, rtol=1e-5, atol=1e-4,
                              what="adaptive 2D total on the lse ramp")
+
+
+def test_killing_term_is_built_from_killing_from_on():
+    config = MorphConfig(w_killing=1.0, killing_from=10)
+    assert [config.killing_on(k) for k in (None, 9, 10)] == [True, False, True]
+    assert not MorphConfig().killing_on(None)
+    with pytest.raises(InputError, match="killing_from"):
+        MorphConfig(killing_from=-1)
+    method, dim = "adaptive", 2
+    f_spec, v_spec, f, v = nets(method, dim, seed=6)
+    batch = batch64(method, dim)
+    for step, built in ((9, False), (10, True)):
+        _, terms = morph_loss(config, dim, f_spec, v_spec, flat64(f), flat64(v), batch, step)
+        assert ("killing" in terms) == built
 
 
 # ---------------------------------------------------------------------- exact shapes
@@ -530,6 +555,7 @@ def test_bad_shapes_exit_2_with_one_message(tmp_path, args, message):
     (["disk", "disk", "--method", "magic"], "invalid choice"),
     (["disk", "disk", "--ends", "magic"], "invalid choice"),
     (["disk", "disk", "--steps", "0"], "steps"),
+    (["disk", "disk", "--method", "nise", "--w-killing", "1"], "w_killing"),
     (["disk"], "both SOURCE and TARGET"),
 ])
 def test_bad_options_exit_2_with_one_message(tmp_path, capsys, args, message):

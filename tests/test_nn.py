@@ -102,6 +102,23 @@ def test_curl_of_a_potential_and_its_divergence(activation):
         assert np.abs(div).max() < 1e-4 * max(1.0, np.abs(to_numpy(curl)).max())
 
 
+@pytest.mark.parametrize("dim", (2, 3))
+def test_strain_square_vanishes_on_rigid_motions_only(dim):
+    rng = np.random.default_rng(dim)
+    skew = rng.normal(size=(dim, dim))
+    skew = skew - skew.T  # J of omega x x + b
+    stretch = np.diag(rng.normal(size=dim))
+
+    def strain(matrix):
+        J = [[tensor64(np.full(4, matrix[i, k])) for k in range(dim)] for i in range(dim)]
+        return to_numpy(jets.strain_square(J))
+
+    assert np.abs(strain(skew)).max() < 1e-24
+    assert_close(strain(skew + stretch), np.full(4, np.sum((2 * stretch) ** 2)), rtol=1e-12, atol=0)
+    general = rng.normal(size=(dim, dim))
+    assert_close(strain(general), np.full(4, np.sum((general + general.T) ** 2)), rtol=1e-12, atol=0)
+
+
 @pytest.mark.parametrize("activation", ACTIVATIONS)
 def test_2d_curl_is_the_rotated_gradient_and_divergence_free(activation):
     spec, params = random_net(activation, in_dim=2)

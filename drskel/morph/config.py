@@ -9,6 +9,9 @@ Sources of the constants, cited once:
   [BB]   Benamou & Brenier, "A computational fluid mechanics solution to the Monge-Kantorovich mass transfer
          problem", Numer. Math. 2000: the motion of least kinetic energy int int |V|^2 dx dt is the constant-speed
          geodesic (for a translated shape, the rigid translation at constant speed).
+  [AKVF] Solomon, Ben-Chen, Butscher & Guibas, "As-Killing-as-possible vector fields for planar deformation",
+         SGP 2011: the Killing energy int |J + J^T|_F^2 of a velocity vanishes exactly on rigid motions (the
+         template's warp uses the same energy after Dummer et al. 2022).
 """
 
 from __future__ import annotations
@@ -74,6 +77,15 @@ class MorphConfig:
     lse_ramp_start: float = option(1e-2, "the level-set weight's factor at the first morph step when lse_ramp > 0")
     w_kinetic: float = option(0.0, "weight of mean |V|^2 over space-time, the flow's kinetic energy [BB] (not in "
                               "[VPM]): prefers the constant-speed, least-deforming motion")
+    w_killing: float = option(
+        0.0, "weight of mean |sym J_x V|_F^2 over space-time, the velocity's Killing energy [AKVF] (not in [VPM]): "
+        "prefers rigid motions to the stretched ones that volume preservation allows (without it the translated "
+        "disk is an ellipse half-way; 100 makes it a disk). For motions known to be near rigid: it cannot morph a "
+        "disk into an ellipse, and it holds the rotated square in the static trap. Second-order jets of the "
+        "velocity network (a 2D step ~1.7x dearer); not for nise (measurements: docs/morph.md)")
+    killing_from: int = option(
+        0, "morph step from which the Killing term is on (before it: not built, weight 0), so that V first learns "
+        "the motion (measurements: docs/morph.md)")
     # --- schedule
     pretrain_steps: int = option(200, "steps fitting f(., t) = g0 for every t before the morph (the warm start; "
                                  "none with exact ends)")
@@ -97,6 +109,10 @@ class MorphConfig:
     volume_tolerance: float = option(1e-4, "relative volume agreement of the rescaling")
     seed: int = option(0, "random seed (initialisation and samples)")
 
+    def killing_on(self, step: int | None) -> bool:
+        """Whether morph step ``step`` builds the Killing term (``step`` None: any step, e.g. a test's loss)."""
+        return self.w_killing > 0 and (step is None or step >= self.killing_from)
+
     def lse_weight(self, step: int) -> float:
         """The level-set term's weight at morph step ``step``: ``w_lse``, or on the ``lse_ramp`` continuation
         ``w_lse * lse_ramp_start ** (1 - step / lse_ramp)`` up to step ``lse_ramp``."""
@@ -114,9 +130,9 @@ class MorphConfig:
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or value < 1:
                 raise InputError(f"{name}: expected a positive integer, got {value!r}")
-        if self.pretrain_steps < 0 or self.warmup < 0 or self.lse_ramp < 0:
-            raise InputError(f"pretrain_steps, warmup, lse_ramp: expected >= 0, got {self.pretrain_steps}, "
-                             f"{self.warmup}, {self.lse_ramp}")
+        if self.pretrain_steps < 0 or self.warmup < 0 or self.lse_ramp < 0 or self.killing_from < 0:
+            raise InputError(f"pretrain_steps, warmup, lse_ramp, killing_from: expected >= 0, got "
+                             f"{self.pretrain_steps}, {self.warmup}, {self.lse_ramp}, {self.killing_from}")
         for name in ("near_fraction", "ends_near_fraction"):
             if not 0.0 <= getattr(self, name) <= 1.0:
                 raise InputError(f"{name}: expected a value in [0, 1], got {getattr(self, name)}")
@@ -125,6 +141,9 @@ class MorphConfig:
             if not getattr(self, name) > 0:
                 raise InputError(f"{name}: expected a positive number, got {getattr(self, name)!r}")
         for name in ("shell", "beta", "w_lse", "w_dirichlet", "w_neumann", "w_eikonal",
-                     "w_kinetic"):
+                     "w_kinetic", "w_killing"):
             if not getattr(self, name) >= 0:
                 raise InputError(f"{name}: expected a number >= 0, got {getattr(self, name)!r}")
+        if self.w_killing > 0 and self.method == "nise":
+            raise InputError("w_killing: nise's velocity is not a network (its Jacobian needs the Hessian of f); use "
+                             "w_killing 0 with nise, or a velocity network (adaptive, divfree, free)")

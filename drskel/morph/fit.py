@@ -37,6 +37,7 @@ from drskel.morph.model import (
     MorphField,
     field_spec,
     velocity,
+    velocity_and_jacobian,
     velocity_spec,
 )
 from drskel.morph.shapes import (
@@ -217,7 +218,10 @@ def morph_loss(config: MorphConfig, dim: int, f_spec, v_spec, f_flat, v_flat, ba
     exact = config.ends == "exact"
     if exact:
         st = EndsJet(st, batch.t, batch.ends_at_x())
-    V = velocity(config.method, dim, v_spec, v_layers, batch.x, batch.t, st, config.beta, batch.g1)
+    if config.killing_on(step):  # V from the second-order jet that its Jacobian needs (other rounding of the same V)
+        V, J = velocity_and_jacobian(config.method, dim, v_spec, v_layers, batch.x, batch.t, st, config.beta)
+    else:
+        V, J = velocity(config.method, dim, v_spec, v_layers, batch.x, batch.t, st, config.beta, batch.g1), None
     terms = {"lse": losses.level_set(st.dt, st.grad_columns, V)}
     if not exact:  # with exact ends f(., i) = g_i: these terms vanish identically
         ends = FieldJet(f_spec, f_layers, batch.xe, batch.te)
@@ -225,8 +229,10 @@ def morph_loss(config: MorphConfig, dim: int, f_spec, v_spec, f_flat, v_flat, ba
         terms["neumann"] = losses.neumann(ends.grad_columns, batch.grad_ge)
     terms["eikonal"] = losses.eikonal(st.grad_columns)
     terms["kinetic"] = losses.kinetic(V)
+    if J is not None:
+        terms["killing"] = losses.killing(J)
     weights = {"lse": config.w_lse if step is None else config.lse_weight(step), "dirichlet": config.w_dirichlet, "neumann": config.w_neumann,
-               "eikonal": config.w_eikonal, "kinetic": config.w_kinetic}
+               "eikonal": config.w_eikonal, "kinetic": config.w_kinetic, "killing": config.w_killing}
     total = sum(dr.opaque(T, weights[name]) * term for name, term in terms.items())
     return total, terms
 

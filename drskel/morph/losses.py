@@ -6,14 +6,18 @@
 * :func:`neumann`: mean 1 - cos(grad f(x, i), grad g_i(x)) at t = i;
 * :func:`eikonal`: mean (|grad f| - 1)^2 over space-time;
 * :func:`kinetic`: mean |V|^2 over space-time (the kinetic energy of the flow [BB]: among the flows that carry
-  S0 onto S1 it prefers the constant-speed, least-deforming one, e.g. the rigid motion of a translation).
+  S0 onto S1 it prefers the constant-speed, least-deforming one, e.g. the rigid motion of a translation);
+* :func:`killing`: mean |sym J_x V|_F^2 over space-time, the as-Killing-as-possible energy of the flow [AKVF]
+  (0 exactly for a rigid motion's velocity; it penalises the stretch that volume preservation allows).
 """
 
 from __future__ import annotations
 
 import drjit as dr
 
-TERMS = ("lse", "dirichlet", "neumann", "eikonal", "kinetic")
+from drskel.nn import jets
+
+TERMS = ("lse", "dirichlet", "neumann", "eikonal", "kinetic", "killing")
 
 _TINY = 1e-20
 
@@ -52,3 +56,8 @@ def eikonal(grad_columns):
 def kinetic(V):
     """mean |V|^2."""
     return dr.mean(sum(v * v for v in V))
+
+
+def killing(jacobian):
+    """mean |(J + J^T) / 2|_F^2 from V's Jacobian J[i][k] = d_i V_k."""
+    return dr.mean(0.25 * jets.strain_square(jacobian))

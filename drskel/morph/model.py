@@ -132,38 +132,44 @@ def velocity(method: str, dim: int, v_spec: MLPSpec | None, v_layers, x, t, f: F
     return [curl[i] + weight * jacobian[i][u_index] for i in range(dim)]
 
 
-def velocity_divergence(method: str, dim: int, v_spec: MLPSpec, v_layers, x, t, f: FieldJet, c: float = 0.1):
-    """div V from second-order jets (for the tests and diagnostics; ``f`` built with ``second_order``).
+def velocity_and_jacobian(method: str, dim: int, v_spec: MLPSpec, v_layers, x, t, f, c: float = 0.1):
+    """V and its spatial Jacobian ``J[i][k] = d_i V_k`` ((N,) each) from one jet of the velocity network, second
+    order for the potentials (every method but nise, whose V would need the Hessian of f).
+
+    The curl's Jacobian is the curl of the potential's Hessian columns (d_i V = curl of d_i D); adaptive adds
+    d_i (beta(f) d_k u) = beta(f) d_i d_k u + beta'(f) d_i f d_k u. Here V comes from the reverse passes that the
+    Hessian-vector products reuse, not from :func:`velocity`'s tangent passes: the same field, other rounding.
+    """
+    if method == "nise":
+        raise ValueError("the Jacobian of nise's V is not built (it needs the Hessian of f)")
+    jet = jets.Jet(v_spec, v_layers, x, time_column(t), second_order=method != "free")
+    if method == "free":
+        return list(jet.value), jet.jacobian()
+    count = x.shape[0]
+    grads = [jets.columns(jet.gradient(k)) for k in range(v_spec.out_dim)]  # grads[k][i] = d_i D_k
+    # hess[k][j][i] = d_i d_j D_k: the Hessian's column j of output k
+    by_axis = [jet.hessian_vectors(jets.axis_tensor(count, dim, j, x), range(v_spec.out_dim)) for j in range(dim)]
+    hess = [[jets.columns(by_axis[j][k]) for j in range(dim)] for k in range(v_spec.out_dim)]
+    V = _curl_of([[grads[k][i] for k in range(v_spec.out_dim)] for i in range(dim)], dim)
+    J = [_curl_of([[hess[k][j][i] for k in range(v_spec.out_dim)] for j in range(dim)], dim) for i in range(dim)]
+    if method == "divfree":
+        return V, J
+    u = v_spec.out_dim - 1
+    weight, slope = beta(f.value, c)
+    V = [V[k] + weight * grads[u][k] for k in range(dim)]
+    J = [[J[i][k] + weight * hess[u][k][i] + slope * f.grad_columns[i] * grads[u][k] for k in range(dim)]
+         for i in range(dim)]
+    return V, J
+
+
+def velocity_divergence(method: str, dim: int, v_spec: MLPSpec, v_layers, x, t, f, c: float = 0.1):
+    """div V, the trace of :func:`velocity_and_jacobian` (for the tests and diagnostics).
 
     The curl's divergence is the antisymmetric sum of mixed second derivatives (0 to rounding); adaptive adds
     beta'(f) <grad f, grad u> + beta(f) lap u; free is the trace of its Jacobian.
     """
-    if method == "nise":
-        raise ValueError("div V of nise is not built (it needs the Hessian of f)")
-    jet = jets.Jet(v_spec, v_layers, x, time_column(t), second_order=True)
-    if method == "free":
-        return jets.divergence(jet.jacobian())
-    like = x
-    count = x.shape[0]
-    # H_k e_j: column j of the Hessian of output k (N, dim)
-    hess = {(k, j): jets.columns(jet.hessian_vector(jets.axis_tensor(count, dim, j, like), k))
-            for k in range(v_spec.out_dim) for j in range(dim)}
-
-    def second(k, i, j):  # d_i d_j D_k
-        return hess[(k, j)][i]
-
-    if dim == 2:
-        div = second(0, 0, 1) - second(0, 1, 0)
-    else:
-        div = (second(2, 0, 1) - second(1, 0, 2)) + (second(0, 1, 2) - second(2, 1, 0)) \
-            + (second(1, 2, 0) - second(0, 2, 1))
-    if method == "divfree":
-        return div
-    u_index = v_spec.out_dim - 1
-    grad_u = jets.columns(jet.gradient(u_index))
-    laplacian = sum(second(u_index, i, i) for i in range(dim))
-    weight, slope = beta(f.value, c)
-    return div + slope * sum(a * b for a, b in zip(f.grad_columns, grad_u)) + weight * laplacian
+    _, J = velocity_and_jacobian(method, dim, v_spec, v_layers, x, t, f, c)
+    return sum(J[i][i] for i in range(dim))
 
 
 # ---------------------------------------------------------------------- the trained morph

@@ -199,20 +199,28 @@ class Jet:
         """H v of y_k for (N, in_dim) directions ``v`` (the tangent of the forward and reverse passes along v).
 
         ``v = gradient()`` gives H grad y, whence grad |grad y| = H grad y / |grad y|."""
+        return self.hessian_vectors(v, (output,))[0]
+
+    def hessian_vectors(self, v, outputs) -> list:
+        """H_k v for each output k of ``outputs``: the forward tangent along v is shared, one reverse tangent per
+        output (a Jacobian of second derivatives, e.g. of a velocity potential, without repeating the former)."""
         if not self.second_order:
             raise ValueError("hessian_vector needs Jet(..., second_order=True)")
-        _, deltas = self._reverse_pass(output)
         dh, dslopes = v, []
         for A, slope, curvature in zip(self.layers.weights, self.slopes, self.curvatures):
             dz = gemm.matmul(dh, A, Bt=True)
             dh = slope * dz
             dslopes.append(curvature * dz)
-        ddelta = None
-        for A, slope, dslope, delta in zip(reversed(self.layers.weights), reversed(self.slopes), reversed(dslopes),
-                                           reversed(deltas)):
-            dgamma = dslope * delta if ddelta is None else dslope * delta + slope * ddelta
-            ddelta = gemm.matmul(dgamma, A)
-        return ddelta
+        products = []
+        for output in outputs:
+            _, deltas = self._reverse_pass(output)
+            ddelta = None
+            for A, slope, dslope, delta in zip(reversed(self.layers.weights), reversed(self.slopes),
+                                               reversed(dslopes), reversed(deltas)):
+                dgamma = dslope * delta if ddelta is None else dslope * delta + slope * ddelta
+                ddelta = gemm.matmul(dgamma, A)
+            products.append(ddelta)
+        return products
 
     # ------------------------------------------------------------------ tangent (forward) passes
     def jvp(self, direction) -> list:
@@ -250,6 +258,20 @@ def curl(jacobian: list[list]):
     """curl D of a 3-vector potential, as three (N,) components, from :meth:`Jet.jacobian` (J[i][k] = dD_k/dx_i)."""
     J = jacobian
     return [J[1][2] - J[2][1], J[2][0] - J[0][2], J[0][1] - J[1][0]]
+
+
+def strain_square(jacobian: list[list]):
+    """|J + J^T|_F^2 per point, (N,), from J[i][k] = d v_k / d x_i (:meth:`Jet.jacobian` or built from second-order
+    jets): twice the field's strain rate, squared; 0 exactly where v is a Killing field (a rigid motion's velocity,
+    omega x x + b), so it is the integrand of the Killing energies of the template's warp and the morph's velocity."""
+    d = len(jacobian)
+    squares = 0.0
+    for i in range(d):
+        squares = squares + 4.0 * jacobian[i][i] * jacobian[i][i]
+        for k in range(i + 1, d):
+            s = jacobian[i][k] + jacobian[k][i]
+            squares = squares + 2.0 * s * s
+    return squares
 
 
 def rotated_gradient(gradient):

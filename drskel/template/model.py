@@ -128,14 +128,7 @@ def stack(components: list):
 
 def killing_energy(J: list[list]):
     """½ ‖J + Jᵀ‖_F per point, (N,), from :meth:`Jet.jacobian` (J[i][k] = ∂v_k/∂x_i)."""
-    d = len(J)
-    squares = 0.0
-    for i in range(d):
-        squares = squares + 4.0 * J[i][i] * J[i][i]
-        for k in range(i + 1, d):
-            s = J[i][k] + J[k][i]
-            squares = squares + 2.0 * s * s
-    return 0.5 * dr.sqrt(dr.maximum(squares, _TINY))
+    return 0.5 * dr.sqrt(dr.maximum(jets.strain_square(J), _TINY))
 
 
 class Trajectory(NamedTuple):
