@@ -409,6 +409,44 @@ def test_two_real_junctions_a_tube_apart_stay_apart():
     apart = SkeletalMesh(apart.vertices, np.full(len(apart.vertices), 0.04), apart.edges, apart.triangles)
     assert len(center_junctions(apart, np.zeros((1, 3)), np.array([0.04]))[0].vertices) == len(apart.vertices)
 
+def two_rings(opened=False):
+    """Two 10-gons of radius 0.3 in the xy plane whose junctions (vertices 0 and 10, at x = -+0.1, radius 0.11:
+    the balls overlap) are joined by a connector 0.2 long; ``opened``: the first ring cut at its far side."""
+    angles = np.linspace(0, 2 * np.pi, 10, endpoint=False)
+    ring = 0.3 * np.column_stack([np.cos(angles), np.sin(angles), np.zeros(10)])
+    vertices = np.vstack([ring + [-0.4, 0, 0], -ring + [0.4, 0, 0]])
+    edges = [(k, (k + 1) % 10) for k in range(10)] + [(10 + k, 10 + (k + 1) % 10) for k in range(10)] + [(0, 10)]
+    if opened:
+        edges.remove((5, 6))
+    return SkeletalMesh(vertices, np.full(20, 0.11), np.sort(np.array(edges), axis=1), np.zeros((0, 3), int))
+
+
+def test_two_rings_junctions_across_a_short_connector_stay_apart():
+    # A candidate at the connector's middle wider than the junctions' balls reaches both at 0.37 x the sum of
+    # the radii, closer than the pair rule asks (as on loops11 clean): each junction lies on its own ring, a hole.
+    mesh = two_rings()
+    candidates, radii = np.vstack([[[0.0, 0.0, 0.0]], mesh.vertices]), np.r_[0.16, mesh.radii]
+    kept, _ = center_junctions(mesh, candidates, radii)
+    assert len(kept.vertices) == 20 and metrics.betti_numbers(20, kept.edges, kept.triangles) == (1, 2)
+    assert graph_counts(kept) == {"branches": 3, "junctions": 2, "ends": 0, "sheets": 0}
+    # One ring cut open: junction 0's arms end, the pair is a split junction and is merged.
+    opened = two_rings(opened=True)
+    merged, count = center_junctions(opened, candidates, radii)
+    assert count >= 1 and len(merged.vertices) == 19
+
+
+def test_a_small_loop_among_a_split_junctions_balls_is_no_hole():
+    # The split X with a loop 0.2 long (< 2 pi x 0.12) through each ball: the pair is still merged.
+    mesh = split_x(0.05)
+    loop = np.array([[0.1, 0.03, 0.02], [0.1, -0.03, 0.02], [-0.1, 0.03, 0.02], [-0.1, -0.03, 0.02]])
+    n = len(mesh.vertices)
+    edges = np.vstack([mesh.edges, [(0, n), (n, n + 1), (0, n + 1), (1, n + 2), (n + 2, n + 3), (1, n + 3)]])
+    looped = SkeletalMesh(np.vstack([mesh.vertices, loop]), np.full(n + 4, 0.12), np.sort(edges, axis=1),
+                          np.zeros((0, 3), int))
+    merged, count = center_junctions(looped, np.zeros((1, 3)), np.array([0.13]))
+    assert count >= 1 and len(merged.vertices) == n + 3
+
+
 # ------------------------------------------------------------------------------------------ the benchmark
 
 def test_bench_quick(tmp_path):

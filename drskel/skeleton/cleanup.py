@@ -335,8 +335,40 @@ def _meeting_point(lines: list, dim: int):
 #: The ball that replaces a split junction must reach each member's ball: their centres closer than this times
 #: the sum of their radii. For three or more junction balls joined by edges, 1 (the balls meet): X7 clean's
 #: four balls reach 0.87-0.90. For a pair, whose arms' lines do not meet, 0.75: noisy X1, X5, X8 reach
-#: 0.56-0.58, and two rings' junctions across a short connector (noisy loops8) 0.94.
+#: 0.56-0.58, and two rings' junctions across a short connector (noisy loops8) 0.94; such a pair is now kept
+#: whatever its reach (:func:`_on_hole`): loops11 clean reached at 0.745 and was merged.
 CLUSTER_REACH, PAIR_REACH = 1.0, 0.75
+
+
+def _on_hole(vertex: int, other: int, mesh: SkeletalMesh, neighbours: list) -> bool:
+    """Whether ``vertex`` lies on a cycle of the mesh's edges that avoids ``other`` and is longer than 2 pi
+    times ``vertex``'s radius: the axis of a hole (a ring of tube radius r has a hole only when its own radius
+    exceeds r), not a small loop the cover left among a junction's balls."""
+    import heapq
+
+    radius, start = mesh.radii[vertex], [v for v in neighbours[vertex] if v != other]
+    for k, source in enumerate(start):
+        # Shortest path from one of the vertex's neighbours to another, through neither it nor ``other``.
+        targets, best = set(start[k + 1:]), {source: 0.0}
+        heap = [(0.0, source)]
+        while heap and targets:
+            length, current = heapq.heappop(heap)
+            if length > best.get(current, np.inf):
+                continue
+            if current in targets:
+                cycle = (length + np.linalg.norm(mesh.vertices[vertex] - mesh.vertices[source])
+                         + np.linalg.norm(mesh.vertices[vertex] - mesh.vertices[current]))
+                if cycle > 2 * np.pi * radius:
+                    return True
+                targets.discard(current)
+            for step in neighbours[current]:
+                if step in (vertex, other):
+                    continue
+                total = length + np.linalg.norm(mesh.vertices[current] - mesh.vertices[step])
+                if total < best.get(step, np.inf):
+                    best[step] = total
+                    heapq.heappush(heap, (total, step))
+    return False
 
 
 def _junction_clusters(mesh: SkeletalMesh, junction) -> list[list[int]]:
@@ -397,7 +429,10 @@ def center_junctions(mesh: SkeletalMesh, points, radii) -> tuple[SkeletalMesh, i
       widest candidate within their balls when it reaches both closely (:data:`PAIR_REACH`).
 
     Two real junctions a tube apart keep it: their balls do not overlap or barely (a ring's junction with a
-    connector to the next ring), and their arms' lines meet at two points.
+    connector to the next ring), and their arms' lines meet at two points. Two junctions that each lie on a
+    hole's axis avoiding the other (:func:`_on_hole`: two rings' junctions across a short connector) are never
+    merged as a pair, however close: a split junction's arms end (or one hole passes through both balls), and
+    merging two holes' junctions removes the connector between them.
 
     Returns
     -------
@@ -442,7 +477,8 @@ def center_junctions(mesh: SkeletalMesh, points, radii) -> tuple[SkeletalMesh, i
             merge(cluster, *target)
     pairs = [(a, b) for a, b in mesh.edges.tolist() if junction(a) and junction(b) and a not in done
              and not set(neighbours[a]) & set(neighbours[b])
-             and np.linalg.norm(mesh.vertices[a] - mesh.vertices[b]) < mesh.radii[a] + mesh.radii[b]]
+             and np.linalg.norm(mesh.vertices[a] - mesh.vertices[b]) < mesh.radii[a] + mesh.radii[b]
+             and not (_on_hole(a, b, mesh, neighbours) and _on_hole(b, a, mesh, neighbours))]
     for a, b in sorted(pairs, key=lambda e: np.linalg.norm(mesh.vertices[e[0]] - mesh.vertices[e[1]])):
         if a in done or b in done or (met := _meeting_point(arm_lines(a, skip=b) + arm_lines(b, skip=a),
                                                             mesh.dim)) is None:
