@@ -343,32 +343,24 @@ CLUSTER_REACH, PAIR_REACH = 1.0, 0.75
 def _on_hole(vertex: int, other: int, mesh: SkeletalMesh, neighbours: list) -> bool:
     """Whether ``vertex`` lies on a cycle of the mesh's edges that avoids ``other`` and is longer than 2 pi
     times ``vertex``'s radius: the axis of a hole (a ring of tube radius r has a hole only when its own radius
-    exceeds r), not a small loop the cover left among a junction's balls."""
-    import heapq
+    exceeds r), not a small loop the cover left among a junction's balls. The cycles tried close the shortest
+    path between two of the vertex's neighbours through neither it nor ``other``."""
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import dijkstra
 
-    radius, start = mesh.radii[vertex], [v for v in neighbours[vertex] if v != other]
-    for k, source in enumerate(start):
-        # Shortest path from one of the vertex's neighbours to another, through neither it nor ``other``.
-        targets, best = set(start[k + 1:]), {source: 0.0}
-        heap = [(0.0, source)]
-        while heap and targets:
-            length, current = heapq.heappop(heap)
-            if length > best.get(current, np.inf):
-                continue
-            if current in targets:
-                cycle = (length + np.linalg.norm(mesh.vertices[vertex] - mesh.vertices[source])
-                         + np.linalg.norm(mesh.vertices[vertex] - mesh.vertices[current]))
-                if cycle > 2 * np.pi * radius:
-                    return True
-                targets.discard(current)
-            for step in neighbours[current]:
-                if step in (vertex, other):
-                    continue
-                total = length + np.linalg.norm(mesh.vertices[current] - mesh.vertices[step])
-                if total < best.get(step, np.inf):
-                    best[step] = total
-                    heapq.heappush(heap, (total, step))
-    return False
+    start = [v for v in neighbours[vertex] if v != other]
+    if len(start) < 2:
+        return False
+    edges = np.array([(a, b) for a, near in enumerate(neighbours) for b in near
+                      if a < b and not {a, b} & {vertex, other}], dtype=np.int64).reshape(-1, 2)
+    length = np.linalg.norm(mesh.vertices[edges[:, 0]] - mesh.vertices[edges[:, 1]], axis=1)
+    n = len(neighbours)
+    paths = dijkstra(coo_matrix((length, (edges[:, 0], edges[:, 1])), shape=(n, n)).tocsr(), directed=False,
+                     indices=start)[:, start]
+    legs = np.linalg.norm(mesh.vertices[start] - mesh.vertices[vertex], axis=1)
+    cycles = paths + legs[:, None] + legs[None, :]
+    upper = np.triu(np.isfinite(paths), k=1)
+    return bool(np.any(cycles[upper] > 2 * np.pi * mesh.radii[vertex]))
 
 
 def _junction_clusters(mesh: SkeletalMesh, junction) -> list[list[int]]:
