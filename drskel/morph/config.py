@@ -80,9 +80,10 @@ class MorphConfig:
     w_killing: float = option(
         0.0, "weight of mean |sym J_x V|_F^2 over space-time, the velocity's Killing energy [AKVF] (not in [VPM]): "
         "prefers rigid motions to the stretched ones that volume preservation allows (without it the translated "
-        "disk is an ellipse half-way; 100 makes it a disk). For motions known to be near rigid: it cannot morph a "
-        "disk into an ellipse, and it holds the rotated square in the static trap. Second-order jets of the "
-        "velocity network (a 2D step ~1.7x dearer); not for nise (measurements: docs/morph.md)")
+        "disk is an ellipse half-way). For near-rigid morphs with exact ends (300 keeps the translated disk a disk "
+        "on three seeds); with learned ends it deepens the static trap (the rotated square, one seed of the "
+        "translation). Second-order jets of the velocity network (a 2D step ~1.7x dearer); not for nise "
+        "(measurements: docs/morph.md)")
     killing_from: int = option(
         0, "morph step from which the Killing term is on (before it: not built, weight 0), so that V first learns "
         "the motion (measurements: docs/morph.md)")
