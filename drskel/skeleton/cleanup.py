@@ -336,31 +336,33 @@ def _meeting_point(lines: list, dim: int):
 #: the sum of their radii. For three or more junction balls joined by edges, 1 (the balls meet): X7 clean's
 #: four balls reach 0.87-0.90. For a pair, whose arms' lines do not meet, 0.75: noisy X1, X5, X8 reach
 #: 0.56-0.58, and two rings' junctions across a short connector (noisy loops8) 0.94; such a pair is now kept
-#: whatever its reach (:func:`_on_hole`): loops11 clean reached at 0.745 and was merged.
+#: whatever its reach (:func:`_on_separate_holes`): loops11 clean reached at 0.745 and was merged.
 CLUSTER_REACH, PAIR_REACH = 1.0, 0.75
 
 
-def _on_hole(vertex: int, other: int, mesh: SkeletalMesh, neighbours: list) -> bool:
-    """Whether ``vertex`` lies on a cycle of the mesh's edges that avoids ``other`` and is longer than 2 pi
-    times ``vertex``'s radius: the axis of a hole (a ring of tube radius r has a hole only when its own radius
+def _on_separate_holes(a: int, b: int, mesh: SkeletalMesh, neighbours: list) -> bool:
+    """Whether each of ``a`` and ``b`` lies on a cycle of the mesh's edges that avoids the other and is longer
+    than 2 pi times its radius: the axis of a hole (a ring of tube radius r has a hole only when its own radius
     exceeds r), not a small loop the cover left among a junction's balls. The cycles tried close the shortest
-    path between two of the vertex's neighbours through neither it nor ``other``."""
+    path between two of the vertex's neighbours through neither ``a`` nor ``b`` (one graph serves both)."""
     from scipy.sparse import coo_matrix
     from scipy.sparse.csgraph import dijkstra
 
-    start = [v for v in neighbours[vertex] if v != other]
-    if len(start) < 2:
-        return False
-    edges = np.array([(a, b) for a, near in enumerate(neighbours) for b in near
-                      if a < b and not {a, b} & {vertex, other}], dtype=np.int64).reshape(-1, 2)
+    edges = np.array([(u, v) for u, near in enumerate(neighbours) for v in near
+                      if u < v and not {u, v} & {a, b}], dtype=np.int64).reshape(-1, 2)
     length = np.linalg.norm(mesh.vertices[edges[:, 0]] - mesh.vertices[edges[:, 1]], axis=1)
     n = len(neighbours)
-    paths = dijkstra(coo_matrix((length, (edges[:, 0], edges[:, 1])), shape=(n, n)).tocsr(), directed=False,
-                     indices=start)[:, start]
-    legs = np.linalg.norm(mesh.vertices[start] - mesh.vertices[vertex], axis=1)
-    cycles = paths + legs[:, None] + legs[None, :]
-    upper = np.triu(np.isfinite(paths), k=1)
-    return bool(np.any(cycles[upper] > 2 * np.pi * mesh.radii[vertex]))
+    graph = coo_matrix((length, (edges[:, 0], edges[:, 1])), shape=(n, n)).tocsr()
+    for vertex, other in ((a, b), (b, a)):
+        start = [v for v in neighbours[vertex] if v != other]
+        if len(start) < 2:
+            return False
+        paths = dijkstra(graph, directed=False, indices=start)[:, start]
+        legs = np.linalg.norm(mesh.vertices[start] - mesh.vertices[vertex], axis=1)
+        cycles = paths + legs[:, None] + legs[None, :]
+        if not np.any(cycles[np.triu(np.isfinite(paths), k=1)] > 2 * np.pi * mesh.radii[vertex]):
+            return False
+    return True
 
 
 def _junction_clusters(mesh: SkeletalMesh, junction) -> list[list[int]]:
@@ -422,7 +424,7 @@ def center_junctions(mesh: SkeletalMesh, points, radii) -> tuple[SkeletalMesh, i
 
     Two real junctions a tube apart keep it: their balls do not overlap or barely (a ring's junction with a
     connector to the next ring), and their arms' lines meet at two points. Two junctions that each lie on a
-    hole's axis avoiding the other (:func:`_on_hole`: two rings' junctions across a short connector) are never
+    hole's axis avoiding the other (:func:`_on_separate_holes`: two rings' junctions across a short connector) are never
     merged as a pair, however close: a split junction's arms end (or one hole passes through both balls), and
     merging two holes' junctions removes the connector between them.
 
@@ -470,7 +472,7 @@ def center_junctions(mesh: SkeletalMesh, points, radii) -> tuple[SkeletalMesh, i
     pairs = [(a, b) for a, b in mesh.edges.tolist() if junction(a) and junction(b) and a not in done
              and not set(neighbours[a]) & set(neighbours[b])
              and np.linalg.norm(mesh.vertices[a] - mesh.vertices[b]) < mesh.radii[a] + mesh.radii[b]
-             and not (_on_hole(a, b, mesh, neighbours) and _on_hole(b, a, mesh, neighbours))]
+             and not _on_separate_holes(a, b, mesh, neighbours)]
     for a, b in sorted(pairs, key=lambda e: np.linalg.norm(mesh.vertices[e[0]] - mesh.vertices[e[1]])):
         if a in done or b in done or (met := _meeting_point(arm_lines(a, skip=b) + arm_lines(b, skip=a),
                                                             mesh.dim)) is None:
