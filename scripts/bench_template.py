@@ -12,7 +12,8 @@ steps (a rigid flow of these sizes is integrated to ~1e-6 by 4 steps); ``squares
 steps (800 left its IoUs at 0.963-0.973, still improving) and the Killing weight from 2.5 to 3 by a cosine
 (``w_killing_final``; constant 1 missed the energy ratio, constant 3 and 3 -> 1 the rotation or the ratio, 1 -> 3
 and 2 -> 3 the held-out encoding: docs/template.md), the held-out pose encoded from the 8 best of the training
-codes and 64 codes drawn near them (``encode_candidates``). Each case is fitted twice, with the configured Killing weight and with ``w_killing = 0``
+codes and 64 codes drawn near them (``encode_candidates``), the velocity with its rigid head (``rigid_head``:
+without, the held-out encoding missed on training seeds 1 and 2). Each case is fitted twice, with the configured Killing weight and with ``w_killing = 0``
 (fits are cached in ``OUT/fits`` or ``--cache`` by their settings and shapes), and measured by
 :func:`drskel.template.outputs.run_metrics` (IoUs on the cell centres of a 256^2 grid of the box). Targets:
 
@@ -60,7 +61,8 @@ from drskel.runtime import backend  # noqa: E402
 #: The settings of each case on top of TemplateConfig's defaults.
 CASES = {
     "squares": dict(ode_steps=4),
-    "squares8": dict(points=512, ode_steps=4, steps=1600, w_killing=2.5, w_killing_final=3.0, encode_candidates=64),
+    "squares8": dict(points=512, ode_steps=4, steps=1600, w_killing=2.5, w_killing_final=3.0, encode_candidates=64,
+                     rigid_head=True),
     "spot2": dict(ode_steps=4, steps=1600, sharpness_initial=10.0, dilation=0.15, coarse_ramp=0.4, w_killing=0.1,
                   w_killing_final=3.0),
     "spot8": dict(points=512, ode_steps=4, steps=1600, sharpness_initial=10.0, dilation=0.15, coarse_ramp=0.4,
@@ -341,6 +343,8 @@ def check(label: str, value, target: str, met: bool) -> str:
 
 
 def report(out: Path) -> str:
+    from drskel.template.outputs import square_angle_error
+
     lines = []
     for path in sorted(out.glob("*.json")):
         record = json.loads(path.read_text())
@@ -369,7 +373,8 @@ def report(out: Path) -> str:
         lines.append(check("killing: min fraction det J in [0.98, 1.02]", f"{band:.4f}", ">= 0.99", band >= 0.99))
         lines.append(f"| no_killing: min fraction det J in band | {min(base['det_in_band']):.4f} | (reference) | |")
         if "relative_pose" in reg:
-            rotation_error = max(p.get("rotation_error", abs(p["rotation"] - p["expected_rotation"]))
+            # records written before run_metrics gave the error: a square's angle is defined modulo 90°
+            rotation_error = max(p.get("rotation_error", square_angle_error(p["rotation"] - p["expected_rotation"]))
                                  for p in reg["relative_pose"])
             translation = max(p["translation_error"] for p in reg["relative_pose"])
             two = len(reg["relative_pose"]) == 1

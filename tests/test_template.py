@@ -13,7 +13,13 @@ from drskel.errors import InputError
 from drskel.nn.spec import MLPSpec, init_params
 from drskel.template import losses
 from drskel.template.config import TemplateConfig
-from drskel.template.model import TemplateModel, integrate, killing_energy, velocity_jet
+from drskel.template.model import (
+    TemplateModel,
+    integrate,
+    killing_energy,
+    velocity_jet,
+    velocity_layers,
+)
 from drskel.template.objective import step_loss
 from drskel.template.shapes import dataset, square, training_pool
 from tests.fd import (
@@ -28,12 +34,18 @@ from tests.fd import (
 CODE_DIM = 2
 
 
-def small_model(dim=2, ode_steps=2, sdf=False):
+def small_model(dim=2, ode_steps=2, sdf=False, rigid_head=False):
     # omega0-free SoftPlus networks, beta 10: smooth at the FD step.
     template = MLPSpec(in_dim=dim, out_dim=1, width=10, depth=2, activation="softplus", softplus_beta=10.0)
     velocity = MLPSpec(in_dim=dim, out_dim=dim, width=10, depth=2, activation="softplus", softplus_beta=10.0,
                        extra_dim=1 + CODE_DIM)
-    return TemplateModel(template, velocity, CODE_DIM, ode_steps, sdf)
+    return TemplateModel(template, velocity, CODE_DIM, ode_steps, sdf, rigid_head)
+
+
+def velocity_params(model, seed):
+    """Random velocity-buffer values: v_θ's, then the rigid head's when the model has one."""
+    params = random_params(model.velocity, seed)
+    return np.concatenate([params, random_params(model.rigid, seed + 20)]) if model.rigid_head else params
 
 
 def random_params(spec, seed, scale=0.3):
@@ -42,16 +54,15 @@ def random_params(spec, seed, scale=0.3):
 
 
 def velocity_values(model, v_params, x, t, codes):
-    from drskel.nn import jets
-
-    jet = velocity_jet(model, jets.unflatten(model.velocity, flat64(v_params)), tensor64(x), t, tensor64(codes))
+    jet = velocity_jet(model, velocity_layers(model, flat64(v_params)), tensor64(x), t, tensor64(codes))
     return jet
 
 
+@pytest.mark.parametrize("rigid_head", [False, True])
 @pytest.mark.parametrize("dim", [2, 3])
-def test_velocity_jacobian_and_killing_energy_match_finite_differences(dim):
-    model = small_model(dim)
-    v = random_params(model.velocity, 1)
+def test_velocity_jacobian_and_killing_energy_match_finite_differences(dim, rigid_head):
+    model = small_model(dim, rigid_head=rigid_head)
+    v = velocity_params(model, 1)
     rng = np.random.default_rng(2)
     x = rng.uniform(-0.8, 0.8, (20, dim))
     codes = rng.normal(0, 0.5, (20, CODE_DIM))
@@ -86,9 +97,7 @@ def affine_model(dim, A, b, ode_steps=8):
 
 
 def flow_of(model, v_params, x, codes, **kwargs):
-    from drskel.nn import jets
-
-    return integrate(model, jets.unflatten(model.velocity, flat64(v_params)), tensor64(x), tensor64(codes), **kwargs)
+    return integrate(model, velocity_layers(model, flat64(v_params)), tensor64(x), tensor64(codes), **kwargs)
 
 
 @pytest.mark.parametrize("dim", [2, 3])
@@ -115,6 +124,33 @@ def test_a_rigid_velocity_field_has_zero_killing_energy_and_a_rigid_flow(dim):
     d1 = np.linalg.norm(end[:, None] - end[None], axis=2)
     assert np.abs(d0 - d1).max() < 1e-5
     assert np.abs(to_numpy(trajectory.log_det)).max() < 1e-12  # div v = 0
+
+
+@pytest.mark.parametrize("dim", [2, 3])
+def test_a_rigid_head_alone_moves_points_rigidly(dim):
+    # v_θ = 0 (zero weights) and a head of constant output (ω, b): v = ω × x + b, whatever t and the code
+    model = small_model(dim, ode_steps=8, rigid_head=True)
+    omega = np.array([0.7]) if dim == 2 else np.array([0.3, -0.5, 0.4])
+    b = np.linspace(0.1, 0.3, dim)
+    head = {name: np.zeros(shape) for name, shape in model.rigid.shapes()}
+    head["b_out"] = np.concatenate([omega, b])
+    params = np.concatenate([np.zeros(model.velocity.param_count), model.rigid.join(head)])
+    assert len(params) == model.velocity_params
+    rng = np.random.default_rng(4)
+    x = rng.uniform(-1, 1, (30, dim))
+    codes = rng.normal(0, 1, (30, CODE_DIM))
+    skew = np.array([[0.0, -omega[0]], [omega[0], 0.0]]) if dim == 2 else np.array(
+        [[0, -omega[2], omega[1]], [omega[2], 0, -omega[0]], [-omega[1], omega[0], 0]])
+    assert_close(velocity_values(model, params, x, 0.4, codes).value, x @ skew.T + b, rtol=0, atol=1e-12,
+                 what="ω × x + b")
+    trajectory = flow_of(model, params, x, codes, killing=True, log_det=True)
+    for energy in trajectory.killing:
+        assert np.abs(to_numpy(energy)).max() < 1e-9
+    # the flow of x' = S x + b at t = 1: exp of the augmented matrix [[S, b], [0, 0]]
+    augmented = expm(np.block([[skew, b[:, None]], [np.zeros((1, dim + 1))]]))
+    exact = x @ augmented[:dim, :dim].T + augmented[:dim, dim]
+    assert_close(trajectory.end, exact, rtol=0, atol=1e-5, what="rigid flow (RK4 error O(h^4))")
+    assert np.abs(to_numpy(trajectory.log_det)).max() < 1e-12
 
 
 def test_rk4_on_a_linear_flow_matches_its_exact_solution():
@@ -148,14 +184,17 @@ TERM_BUFFERS = [("recon", "template"), ("recon", "velocity"), ("recon", "codes")
                 ("killing", "velocity"), ("killing", "codes"), ("code", "codes")]
 
 
-@pytest.mark.parametrize("sdf", [False, True])
-@pytest.mark.parametrize("term,buffer", TERM_BUFFERS)
-def test_each_loss_term_gradient_through_the_unrolled_rk4(term, buffer, sdf):
-    if sdf and term != "recon":
-        pytest.skip("the SDF option changes the reconstruction term only")
-    model = small_model(ode_steps=2, sdf=sdf)
+# the SDF option changes the reconstruction term only; the rigid head is in the velocity buffer
+VARIANTS = [(term, buffer, variant) for variant in ("occupancy", "sdf", "rigid_head") for term, buffer in TERM_BUFFERS
+            if not (variant == "sdf" and term != "recon") and not (variant == "rigid_head" and buffer == "template")]
+
+
+@pytest.mark.parametrize("term,buffer,variant", VARIANTS)
+def test_each_loss_term_gradient_through_the_unrolled_rk4(term, buffer, variant):
+    sdf = variant == "sdf"
+    model = small_model(ode_steps=2, sdf=sdf, rigid_head=variant == "rigid_head")
     config = TemplateConfig(code_dim=CODE_DIM, sdf=sdf, sdf_clamp=0.5)
-    params = {"template": random_params(model.template, 3), "velocity": random_params(model.velocity, 4),
+    params = {"template": random_params(model.template, 3), "velocity": velocity_params(model, 4),
               "codes": np.random.default_rng(5).normal(0, 0.5, 2 * CODE_DIM)}
     points, targets = batch(model)
     weights = {name: 1.0 if name == term else 0.0 for name in losses.TERMS}
@@ -208,6 +247,7 @@ def test_schedules_of_the_killing_weight_and_the_sharpness():
     from drskel.template.config import baseline_of
 
     assert baseline_of(config).w_killing == 0 and baseline_of(config).w_killing_final is None
+    assert not baseline_of(dataclasses.replace(config, rigid_head=True)).rigid_head  # the NDF-like baseline
     with pytest.raises(InputError, match="w_killing_final"):
         TemplateConfig(w_killing=0.0, w_killing_final=1.0)
     with pytest.raises(InputError, match="coarse_ramp"):
@@ -301,6 +341,25 @@ def test_fit_is_seeded_and_encode_optimises_a_code_alone():
     assert code.shape == (2,) and np.all(np.isfinite(code))
     # the networks were not touched
     assert np.array_equal(first.params["velocity"], second.params["velocity"])
+
+
+def test_a_rigid_head_fit_is_seeded_saves_loads_and_encodes(tmp_path):
+    from drskel.template.fit import fit_template
+    from drskel.template.result import load_template
+
+    config = TemplateConfig(steps=3, points=32, pool=64, width=8, velocity_width=8, depth=2, ode_steps=2, code_dim=2,
+                            encode_steps=5, rigid_head=True)
+    shapes = dataset("squares")
+    first, second = fit_template(shapes, config), fit_template(shapes, config)
+    assert len(first.params["velocity"]) == first.model.velocity_params > first.model.velocity.param_count
+    assert np.array_equal(first.params["velocity"], second.params["velocity"])
+    first.save(tmp_path / "template.npz")
+    loaded = load_template(tmp_path / "template.npz")
+    assert loaded.model.rigid_head and loaded.config.rigid_head
+    points = np.random.default_rng(0).uniform(-0.8, 0.8, (50, 2))
+    assert np.array_equal(loaded.decode(0, 1.0, points), first.decode(0, 1.0, points))
+    code = loaded.encode(square(0.1, 0.0, 10.0))
+    assert code.shape == (2,) and np.all(np.isfinite(code))
 
 
 def test_an_interrupted_run_resumes_to_the_same_weights(tmp_path):

@@ -62,10 +62,11 @@ def _gathered(flat, tensor, index: np.ndarray, shape: tuple[int, ...]):
     return tensor(dr.gather(type(flat), flat, positions), shape)
 
 
-def unflatten(spec: MLPSpec, flat) -> Layers:
-    """Slice the flat Dr.Jit buffer into parameter tensors (one gather per parameter piece)."""
+def unflatten(spec: MLPSpec, flat, base: int = 0) -> Layers:
+    """Slice the flat Dr.Jit buffer into parameter tensors (one gather per parameter piece); the network's
+    parameters start at ``base`` (a buffer holding two networks, each gathered straight from it)."""
     tensor = backend.current().tensor_type(double=isinstance(flat, backend.current().ad.Float64))
-    offsets = spec.offsets()
+    offsets = {name: base + offset for name, offset in spec.offsets().items()}
     width = spec.width
     weights, biases = [], []
     fan_in = spec.fan_in

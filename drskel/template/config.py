@@ -29,6 +29,10 @@ class TemplateConfig:
     velocity_width: int = option(32, "neurons per hidden layer of the velocity network v")
     template_beta: float = option(100.0, "SoftPlus sharpness of the template network f")
     velocity_beta: float = option(10.0, "SoftPlus sharpness of the velocity network v (smooth flows)")
+    rigid_head: bool = option(
+        False, "the velocity is a rigid motion ω(t, z) × x + b(t, z), from a small network of (t, z) alone, plus "
+        "the velocity network as a residual: every code's flow has a rigid part, also codes no shape was trained "
+        "with (drskel's; docs/template.md)")
     velocity_init: float = option(1.0, "scale of the velocity network's initial output layer (1: He-normal; 0.1 "
                                   "left the two squares' flows alike: IoU 0.48 after 400 steps)")
     sharpness: float = option(
@@ -114,5 +118,5 @@ class TemplateConfig:
 
 
 def baseline_of(config: TemplateConfig) -> TemplateConfig:
-    """The same fit without the Killing term (the unregularised baseline)."""
-    return dataclasses.replace(config, w_killing=0.0, w_killing_final=None)
+    """The same fit without the Killing term and without the rigid head (the unregularised, NDF-like baseline)."""
+    return dataclasses.replace(config, w_killing=0.0, w_killing_final=None, rigid_head=False)

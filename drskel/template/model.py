@@ -9,6 +9,10 @@
   [NDF]; ``t = 0`` is the template, ``t = 1`` the shape.
 * Killing energy [DSB]: ``K = ½ ‖J + Jᵀ‖_F`` with ``J = J_x v`` (the core's tangent passes), per trajectory
   point; zero exactly for a Killing (rigid-motion) velocity field ``v = ω × x + b``.
+* Rigid head (``rigid_head``, drskel's, off by default): ``v = ω(t, z) × x + b(t, z) + v_θ(x, t, z)``, ω and b
+  from a second small network of (t, z) alone, so that every code's flow has a rigid part whatever the code,
+  and v_θ is the residual that the Killing energy keeps near a rigid field (in 2D ω is a scalar:
+  ``ω × x = ω (−y, x)``). Its parameters follow v_θ's in the velocity buffer.
 
 The integration is unrolled: every RK4 stage is a :class:`~drskel.nn.jets.Jet` on the previous stage's
 points, so one ``dr.backward`` of a loss built from the endpoint (and the stages' Jacobians) differentiates
@@ -54,6 +58,8 @@ class TemplateModel:
         RK4 steps from t = 0 to t = 1.
     sdf : bool
         f_θ is trained as a signed distance, else through the occupancy sigmoid(-k f); the shape is f < 0.
+    rigid_head : bool
+        The velocity is ω(t, z) × x + b(t, z) + v_θ(x, t, z), ω and b from :attr:`rigid`.
     """
 
     template: MLPSpec
@@ -61,6 +67,7 @@ class TemplateModel:
     code_dim: int
     ode_steps: int
     sdf: bool = False
+    rigid_head: bool = False
 
     def __post_init__(self):
         d = self.template.in_dim
@@ -77,6 +84,22 @@ class TemplateModel:
     def dim(self) -> int:
         return self.template.in_dim
 
+    @property
+    def rigid(self) -> MLPSpec | None:
+        """The rigid head: (t, z) -> (ω, b), ω with d(d - 1)/2 components: one hidden layer of the velocity
+        network's width, SoftPlus of sharpness 1 (nearly affine over the codes' range, so that a code between or
+        beyond the training codes still gives a sensible motion); None without ``rigid_head``."""
+        if not self.rigid_head:
+            return None
+        d = self.dim
+        return MLPSpec(in_dim=1 + self.code_dim, out_dim=d * (d - 1) // 2 + d, width=self.velocity.width, depth=1,
+                       activation="softplus", softplus_beta=1.0)
+
+    @property
+    def velocity_params(self) -> int:
+        """Length of the velocity buffer: v_θ's parameters, then the rigid head's."""
+        return self.velocity.param_count + (self.rigid.param_count if self.rigid_head else 0)
+
     def inside(self, values: np.ndarray) -> np.ndarray:
         """The shape's indicator from template values: f < 0 (occupancy sigmoid(-k f) > 0.5)."""
         return np.asarray(values) < 0
@@ -87,15 +110,28 @@ class TemplateModel:
     @staticmethod
     def from_dict(data: dict) -> "TemplateModel":
         return TemplateModel(MLPSpec(**data["template"]), MLPSpec(**data["velocity"]), int(data["code_dim"]),
-                             int(data["ode_steps"]), bool(data["sdf"]))
+                             int(data["ode_steps"]), bool(data["sdf"]), bool(data.get("rigid_head", False)))
+
+
+class VelocityLayers(NamedTuple):
+    """The velocity buffer's layers: v_θ's and the rigid head's (None without one)."""
+
+    network: Layers
+    rigid: Layers | None
 
 
 class StepLayers(NamedTuple):
     """One step's parameters, each sliced once: the two networks' layers and the code rows (1, code_dim)."""
 
     template: Layers
-    velocity: Layers
+    velocity: VelocityLayers
     codes: list
+
+
+def velocity_layers(model: TemplateModel, flat) -> VelocityLayers:
+    """Slice the velocity buffer (v_θ, then the rigid head), each piece gathered once from it."""
+    rigid = jets.unflatten(model.rigid, flat, base=model.velocity.param_count) if model.rigid_head else None
+    return VelocityLayers(jets.unflatten(model.velocity, flat), rigid)
 
 
 def code_rows(flat, count: int, code_dim: int) -> list:
@@ -108,7 +144,7 @@ def code_rows(flat, count: int, code_dim: int) -> list:
 
 def unflatten(model: TemplateModel, template, velocity, codes, shape_count: int) -> StepLayers:
     """Slice the three flat buffers (template, velocity, codes) into this step's tensors."""
-    return StepLayers(jets.unflatten(model.template, template), jets.unflatten(model.velocity, velocity),
+    return StepLayers(jets.unflatten(model.template, template), velocity_layers(model, velocity),
                       code_rows(codes, shape_count, model.code_dim))
 
 
@@ -140,15 +176,48 @@ class Trajectory(NamedTuple):
     log_det: object
 
 
-def velocity_jet(model: TemplateModel, layers: Layers, x, t: float, codes):
-    """The velocity network's jet at points ``x`` (N, d), time ``t`` and per-point codes (N, code_dim)."""
+class RigidPlusJet:
+    """The velocity ω × x + b + v_θ(x) of a rigid head: the value and J_x of v_θ's jet plus the rigid part's
+    (J of ω × x is antisymmetric, so the Killing energy is v_θ's)."""
+
+    def __init__(self, jet: Jet, head: list, x):
+        d = len(jet.value)
+        self.jet, self.dim = jet, d
+        T = type(x)
+        coordinates = [T(x[:, k]) for k in range(d)]
+        if d == 2:
+            omega, b = head[0], head[1:]
+            rotation = [-omega * coordinates[1], omega * coordinates[0]]
+            # J[i][k] = d(ω × x)_k / dx_i
+            self._rigid_jacobian = {(1, 0): -omega, (0, 1): omega}
+        else:
+            w, b = head[:3], head[3:]
+            rotation = [w[1] * coordinates[2] - w[2] * coordinates[1], w[2] * coordinates[0] - w[0] * coordinates[2],
+                        w[0] * coordinates[1] - w[1] * coordinates[0]]
+            self._rigid_jacobian = {(2, 0): w[1], (1, 0): -w[2], (0, 1): w[2], (2, 1): -w[0], (1, 2): w[0],
+                                    (0, 2): -w[1]}
+        self.value = [v + r + c for v, r, c in zip(jet.value, rotation, b)]
+
+    def jacobian(self) -> list[list]:
+        J = self.jet.jacobian()
+        return [[J[i][k] + self._rigid_jacobian[(i, k)] if (i, k) in self._rigid_jacobian else J[i][k]
+                 for k in range(self.dim)] for i in range(self.dim)]
+
+
+def velocity_jet(model: TemplateModel, layers: VelocityLayers, x, t: float, codes):
+    """The velocity's jet at points ``x`` (N, d), time ``t`` and per-point codes (N, code_dim): v_θ's
+    :class:`Jet`, or with a rigid head a :class:`RigidPlusJet` (``value`` and ``jacobian()`` alike)."""
     T = type(x)
     # Opaque: the time is a kernel input, not a literal, so decoding at another t reuses the kernels.
     time = dr.opaque(T, float(t), (x.shape[0], 1))
-    return Jet(model.velocity, layers, x, dr.concat([time, codes], axis=1))
+    inputs = dr.concat([time, codes], axis=1)
+    jet = Jet(model.velocity, layers.network, x, inputs)
+    if layers.rigid is None:
+        return jet
+    return RigidPlusJet(jet, Jet(model.rigid, layers.rigid, inputs).value, x)
 
 
-def integrate(model: TemplateModel, layers: Layers, x, codes, t0: float = 0.0, t1: float = 1.0,
+def integrate(model: TemplateModel, layers: VelocityLayers, x, codes, t0: float = 0.0, t1: float = 1.0,
               steps: int | None = None, killing: bool = False, log_det: bool = False) -> Trajectory:
     """RK4 from ``t0`` to ``t1`` (``t1 < t0`` integrates backwards: the inverse flow), unrolled.
 

@@ -36,14 +36,17 @@ def model_of(config: TemplateConfig, dim: int) -> TemplateModel:
                        softplus_beta=config.template_beta)
     velocity = MLPSpec(in_dim=dim, out_dim=dim, width=config.velocity_width, depth=config.depth, activation="softplus",
                        softplus_beta=config.velocity_beta, extra_dim=1 + config.code_dim)
-    return TemplateModel(template, velocity, config.code_dim, config.ode_steps, config.sdf)
+    return TemplateModel(template, velocity, config.code_dim, config.ode_steps, config.sdf, config.rigid_head)
 
 
 def initial_buffers(model: TemplateModel, config: TemplateConfig, shape_count: int) -> dict[str, np.ndarray]:
-    """f: the geometric initialisation (the SDF of a disk / ball of radius 0.5); v: near zero
+    """f: the geometric initialisation (the SDF of a disk / ball of radius 0.5); v (and its rigid head): near zero
     (``velocity_init``); codes: N(0, code_init^2)."""
     template = init_params(model.template, config.seed)
     velocity = init_params(model.velocity, config.seed + 1, output_scale=config.velocity_init)
+    if model.rigid_head:
+        velocity = np.concatenate([velocity, init_params(model.rigid, config.seed + 7,
+                                                         output_scale=config.velocity_init)])
     codes = np.random.default_rng(config.seed + 2).normal(0.0, config.code_init, shape_count * model.code_dim)
     return {"template": template, "velocity": velocity, "codes": codes}
 

@@ -48,7 +48,8 @@ def partial_folder(out: Path) -> Path:
 
 
 def run_configs(config: TemplateConfig, compare: bool) -> dict[str, TemplateConfig]:
-    """The fits of a run: the configured one, and with ``compare`` the same without the Killing term."""
+    """The fits of a run: the configured one, and with ``compare`` the same without the Killing term (and
+    without the rigid head: the unregularised, NDF-like baseline)."""
     if not compare:
         return {REGULARISED if config.w_killing > 0 else BASELINE: config}
     regularised = config if config.w_killing > 0 else dataclasses.replace(config, w_killing=TemplateConfig.w_killing)

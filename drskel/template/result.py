@@ -22,6 +22,7 @@ from drskel.template.model import (
     killing_energy,
     template_values,
     velocity_jet,
+    velocity_layers,
 )
 
 FORMAT = "drskel-template-1"
@@ -95,7 +96,7 @@ class TemplateResult:
     def _layers(self):
         F = backend.current().float_type()
         return (jets.unflatten(self.model.template, F(backend.aligned_copy(self.params["template"], np.float32))),
-                jets.unflatten(self.model.velocity, F(backend.aligned_copy(self.params["velocity"], np.float32))))
+                velocity_layers(self.model, F(backend.aligned_copy(self.params["velocity"], np.float32))))
 
     def _codes_tensor(self, code: np.ndarray):
         T = backend.current().tensor_type()
