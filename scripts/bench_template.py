@@ -343,7 +343,7 @@ def check(label: str, value, target: str, met: bool) -> str:
 
 
 def report(out: Path) -> str:
-    from drskel.template.outputs import square_angle_error
+    from drskel.template.metrics import square_angle_error
 
     lines = []
     for path in sorted(out.glob("*.json")):

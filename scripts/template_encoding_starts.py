@@ -35,7 +35,13 @@ def main() -> None:
 
     backend.init("llvm", args.threads)
     from drskel.template import metrics
-    from drskel.template.objective import Pools, code_losses, drawn_codes, encode_code
+    from drskel.template.objective import (
+        Pools,
+        code_losses,
+        drawn_codes,
+        encode_code,
+        encode_starts,
+    )
     from drskel.template.result import grid_points, load_template
     from drskel.template.shapes import random_square_poses, square
 
@@ -50,7 +56,7 @@ def main() -> None:
 
     def describe(label, code, shape, pose):
         rigidity = metrics.warp_rigidity(result, code, shape, 96)
-        error = (fitted[2] + metrics.angle_of(rigidity["rotation"]) - pose[2] + 45.0) % 90.0 - 45.0
+        error = metrics.square_angle_error(fitted[2] + metrics.angle_of(rigidity["rotation"]) - pose[2], signed=True)
         iou = metrics.reconstruction_iou(result, code, shape, 256)
         print(f"{label:>18}: IoU {iou:.4f}  Kabsch RMS {rigidity['kabsch_rms']:.4f}  rotation error {error:+6.2f}°"
               f"  Killing {result.killing_energy(code, grid):.3g}", flush=True)
@@ -62,10 +68,8 @@ def main() -> None:
     frozen = {name: F(backend.aligned_copy(result.params[name], np.float32)) for name in ("template", "velocity")}
     pools = Pools([held_out], config)
     codes = result.codes
-    candidates = np.concatenate([codes, drawn_codes(codes, config.encode_candidates, config.seed + 6)])
-    order = np.argsort(code_losses(result.model, config, frozen, candidates, pools), kind="stable")
-    starts = [("mean", codes.mean(axis=0))] + [(f"ranked {k}", candidates[k]) for k in order]
-    starts = starts[:config.encode_starts]
+    starts = [("mean" if k == 0 else f"ranked {k}", code)
+              for k, code in enumerate(encode_starts(result.model, config, frozen, codes, pools))]
     starts += [(f"random {k}", code) for k, code in enumerate(drawn_codes(codes, args.random, 123))]
     finals = []
     for label, start in starts:

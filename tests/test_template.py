@@ -48,6 +48,13 @@ def velocity_params(model, seed):
     return np.concatenate([params, random_params(model.rigid, seed + 20)]) if model.rigid_head else params
 
 
+def skew(omega):
+    """The matrix S of x -> ω × x (2D: ω a scalar, S = [[0, -ω], [ω, 0]])."""
+    if len(omega) == 1:
+        return np.array([[0.0, -omega[0]], [omega[0], 0.0]])
+    return np.array([[0, -omega[2], omega[1]], [omega[2], 0, -omega[0]], [-omega[1], omega[0], 0]])
+
+
 def random_params(spec, seed, scale=0.3):
     params = init_params(spec, seed)
     return params + np.random.default_rng(seed + 10).normal(0.0, scale, params.shape)
@@ -103,10 +110,9 @@ def flow_of(model, v_params, x, codes, **kwargs):
 @pytest.mark.parametrize("dim", [2, 3])
 def test_a_rigid_velocity_field_has_zero_killing_energy_and_a_rigid_flow(dim):
     omega = np.array([0.7]) if dim == 2 else np.array([0.3, -0.5, 0.4])
-    skew = np.array([[0.0, -omega[0]], [omega[0], 0.0]]) if dim == 2 else np.array(
-        [[0, -omega[2], omega[1]], [omega[2], 0, -omega[0]], [-omega[1], omega[0], 0]])
+    S = skew(omega)
     b = np.linspace(0.1, 0.3, dim)
-    model, params = affine_model(dim, skew, b)
+    model, params = affine_model(dim, S, b)
     rng = np.random.default_rng(4)
     x = rng.uniform(-1, 1, (30, dim))
     codes = rng.normal(0, 1, (30, CODE_DIM))
@@ -114,9 +120,9 @@ def test_a_rigid_velocity_field_has_zero_killing_energy_and_a_rigid_flow(dim):
     for energy in trajectory.killing:
         assert np.abs(to_numpy(energy)).max() < 1e-9  # 0 to rounding (the clamp of the sqrt is 5e-11)
     end = to_numpy(trajectory.end)
-    R = expm(skew)
+    R = expm(S)
     assert np.allclose(R @ R.T, np.eye(dim))
-    exact = x @ R.T + (R - np.eye(dim)) @ np.linalg.solve(skew, b) if dim == 2 else None
+    exact = x @ R.T + (R - np.eye(dim)) @ np.linalg.solve(S, b) if dim == 2 else None
     if exact is not None:
         assert_close(end, exact, rtol=0, atol=1e-5, what="rigid flow (RK4 error O(h^4))")
     # distances are kept to the RK4 error: the flow is a rigid motion
@@ -139,15 +145,14 @@ def test_a_rigid_head_alone_moves_points_rigidly(dim):
     rng = np.random.default_rng(4)
     x = rng.uniform(-1, 1, (30, dim))
     codes = rng.normal(0, 1, (30, CODE_DIM))
-    skew = np.array([[0.0, -omega[0]], [omega[0], 0.0]]) if dim == 2 else np.array(
-        [[0, -omega[2], omega[1]], [omega[2], 0, -omega[0]], [-omega[1], omega[0], 0]])
-    assert_close(velocity_values(model, params, x, 0.4, codes).value, x @ skew.T + b, rtol=0, atol=1e-12,
+    S = skew(omega)
+    assert_close(velocity_values(model, params, x, 0.4, codes).value, x @ S.T + b, rtol=0, atol=1e-12,
                  what="ω × x + b")
     trajectory = flow_of(model, params, x, codes, killing=True, log_det=True)
     for energy in trajectory.killing:
         assert np.abs(to_numpy(energy)).max() < 1e-9
     # the flow of x' = S x + b at t = 1: exp of the augmented matrix [[S, b], [0, 0]]
-    augmented = expm(np.block([[skew, b[:, None]], [np.zeros((1, dim + 1))]]))
+    augmented = expm(np.block([[S, b[:, None]], [np.zeros((1, dim + 1))]]))
     exact = x @ augmented[:dim, :dim].T + augmented[:dim, dim]
     assert_close(trajectory.end, exact, rtol=0, atol=1e-5, what="rigid flow (RK4 error O(h^4))")
     assert np.abs(to_numpy(trajectory.log_det)).max() < 1e-12

@@ -48,7 +48,7 @@ def best_square(mask: np.ndarray, points: np.ndarray, pixel: float) -> tuple[flo
     found = minimize(lambda p: -soft_iou(p), np.array([*center, start_angle, side]), method="Nelder-Mead",
                      options={"xatol": 1e-4, "fatol": 1e-6, "initial_simplex": None})
     cx, cy, degrees, s = found.x
-    degrees = (degrees + 45.0) % 90.0 - 45.0
+    degrees = square_angle_error(degrees, signed=True)
     return iou(mask, square(cx, cy, degrees, s).inside(points)), (float(cx), float(cy), float(degrees), float(s))
 
 
@@ -89,6 +89,12 @@ def warp_rigidity(result: TemplateResult, index, shape: Shape, resolution: int =
     return {"rotation": R, "translation": t, "kabsch_rms": rms,
             "det_in_band": float(np.mean((det >= 0.98) & (det <= 1.02))),
             "det_min": float(det.min()), "det_max": float(det.max())}
+
+
+def square_angle_error(degrees: float, signed: bool = False) -> float:
+    """An angle between square poses modulo the square's 90° symmetry, in [-45°, 45°) (``signed``) or its size."""
+    error = float((degrees + 45.0) % 90.0 - 45.0)
+    return error if signed else abs(error)
 
 
 def angle_of(R: np.ndarray) -> float:

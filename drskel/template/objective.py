@@ -161,13 +161,19 @@ def encode_code(model: TemplateModel, config: TemplateConfig, params: dict[str, 
 
     if start is not None:
         return optimise(np.asarray(start, np.float64))
-    codes = params["codes"].reshape(-1, model.code_dim)
-    candidates = np.concatenate([codes, drawn_codes(codes, config.encode_candidates, config.seed + 6)])
-    ranked = candidates[np.argsort(code_losses(model, config, frozen, candidates, pools), kind="stable")]
-    starts = [codes.mean(axis=0), *ranked][:config.encode_starts]
+    starts = encode_starts(model, config, frozen, params["codes"].reshape(-1, model.code_dim), pools)
     found = [optimise(np.array(code, np.float64)) for code in starts]
     final = code_losses(model, config, frozen, np.array([code for code, _ in found]), pools)
     return found[int(np.argmin(final))]
+
+
+def encode_starts(model: TemplateModel, config: TemplateConfig, frozen: dict, codes: np.ndarray,
+                  pools: Pools) -> list[np.ndarray]:
+    """The ``encode_starts`` starts of :func:`encode_code`: the training codes' mean, then the training codes and
+    ``encode_candidates`` codes drawn near them, by their reconstruction loss on the shape (lowest first)."""
+    candidates = np.concatenate([codes, drawn_codes(codes, config.encode_candidates, config.seed + 6)])
+    ranked = candidates[np.argsort(code_losses(model, config, frozen, candidates, pools), kind="stable")]
+    return [codes.mean(axis=0), *ranked][:config.encode_starts]
 
 
 def drawn_codes(codes: np.ndarray, count: int, seed: int) -> np.ndarray:

@@ -166,12 +166,6 @@ def write_run(folder: Path, result: TemplateResult) -> None:
         np.savetxt(folder / "losses.csv", result.history, delimiter=",", header=header, comments="")
 
 
-def square_angle_error(degrees: float, signed: bool = False) -> float:
-    """An angle between square poses modulo the square's 90° symmetry, in [-45°, 45°) (``signed``) or its size."""
-    error = float((degrees + 45.0) % 90.0 - 45.0)
-    return error if signed else abs(error)
-
-
 def run_metrics(result: TemplateResult, shapes: Sequence[Shape], resolution: int = 256) -> dict:
     """Every measure of one run that applies to its shapes (2D squares: all of them), on grids of
     ``resolution`` (2D IoUs; resolution / 4 in 3D), resolution / 4 (Killing energy) and 3 resolution / 8
@@ -197,13 +191,13 @@ def run_metrics(result: TemplateResult, shapes: Sequence[Shape], resolution: int
                 center, expected = metrics.pose_of(shapes[k])
                 # A square's pose is defined modulo its 90° symmetry: so is the error of a relative rotation.
                 relative.append({"rotation": angle, "expected_rotation": expected - angle0,
-                                 "rotation_error": square_angle_error(angle - (expected - angle0)),
+                                 "rotation_error": metrics.square_angle_error(angle - (expected - angle0)),
                                  "translation_error": float(np.linalg.norm(mapped - center))})
             summary["relative_pose"] = relative
             # Each warp's own rotation error (template square's angle + the warp's, against the pose; modulo the
             # square's 90°): an error of the relative rotation k vs 0 is the difference of two of these.
             summary["rotation_errors"] = [
-                square_angle_error(fitted[2] + metrics.angle_of(r["rotation"]) - metrics.pose_of(s)[1], signed=True)
+                metrics.square_angle_error(fitted[2] + metrics.angle_of(r["rotation"]) - metrics.pose_of(s)[1], signed=True)
                 for r, s in zip(rigidity, shapes)]
         summary["side"] = fitted[3]
     return summary
