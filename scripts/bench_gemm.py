@@ -110,6 +110,11 @@ def split_times(threads: int) -> dict:
     T = be.ad.TensorXf
     rng = np.random.default_rng(0)
     kernel_input = T(rng.standard_normal((4096, 64), dtype=np.float32))
+
+    def kernel():
+        dr.eval(dr.sin(kernel_input))
+        dr.sync_thread()
+
     out = {}
     for points in (2048, 4096, 8192, 16384):
         for name, shape in (("hidden forward", [SHAPES["hidden forward (N x 64)(64 x 64)^T"]]),
@@ -125,10 +130,6 @@ def split_times(threads: int) -> dict:
                 tasks += pieces
                 finishes += [finish] if finish is not None else []
                 multiply_adds += m * k * n
-
-            def kernel():
-                dr.eval(dr.sin(kernel_input))
-                dr.sync_thread()
 
             def whole():
                 kernel()

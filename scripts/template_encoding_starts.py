@@ -18,8 +18,6 @@ import dataclasses
 import sys
 from pathlib import Path
 
-import numpy as np
-
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from drskel.runtime import backend  # noqa: E402
@@ -41,6 +39,7 @@ def main() -> None:
         drawn_codes,
         encode_code,
         encode_starts,
+        frozen_networks,
     )
     from drskel.template.result import grid_points, load_template
     from drskel.template.shapes import random_square_poses, square
@@ -64,8 +63,7 @@ def main() -> None:
 
     for i in range(7):
         describe(f"training code {i}", i, shapes[i], poses[i])
-    F = backend.current().float_type()
-    frozen = {name: F(backend.aligned_copy(result.params[name], np.float32)) for name in ("template", "velocity")}
+    frozen = frozen_networks(result.params)
     pools = Pools([held_out], config)
     codes = result.codes
     starts = [("mean" if k == 0 else f"ranked {k}", code)

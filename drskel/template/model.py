@@ -183,8 +183,7 @@ class RigidPlusJet:
     def __init__(self, jet: Jet, head: list, x):
         d = len(jet.value)
         self.jet, self.dim = jet, d
-        T = type(x)
-        coordinates = [T(x[:, k]) for k in range(d)]
+        coordinates = jets.columns(x)
         if d == 2:
             omega, b = head[0], head[1:]
             rotation = [-omega * coordinates[1], omega * coordinates[0]]

@@ -143,8 +143,7 @@ def encode_code(model: TemplateModel, config: TemplateConfig, params: dict[str, 
     if shape.dim != model.dim:
         raise InputError(f"{shape.name}: the template is {model.dim}D, the shape {shape.dim}D")
     steps = config.encode_steps if steps is None else steps
-    F = backend.current().float_type()
-    frozen = {name: F(backend.aligned_copy(params[name], np.float32)) for name in ("template", "velocity")}
+    frozen = frozen_networks(params)
     pools = Pools([shape], config)
     weights = {**losses.weights_of(config), "killing": 0.0}
 
@@ -165,6 +164,13 @@ def encode_code(model: TemplateModel, config: TemplateConfig, params: dict[str, 
     found = [optimise(np.array(code, np.float64)) for code in starts]
     final = code_losses(model, config, frozen, np.array([code for code, _ in found]), pools)
     return found[int(np.argmin(final))]
+
+
+def frozen_networks(params: dict[str, np.ndarray]) -> dict:
+    """The two networks' flat buffers (``template``, ``velocity``) as Dr.Jit arrays without gradients: the fixed
+    inputs of :func:`code_losses` and of the code-only optimisation."""
+    F = backend.current().float_type()
+    return {name: F(backend.aligned_copy(params[name], np.float32)) for name in ("template", "velocity")}
 
 
 def encode_starts(model: TemplateModel, config: TemplateConfig, frozen: dict, codes: np.ndarray,
