@@ -40,7 +40,7 @@ skeleton (``skeleton_curve.ply``, :func:`drskel.skeleton.curves.curve_skeleton`)
 skeleton's branches and end points against the truth's (both counted by
 :func:`drskel.skeleton.curves.graph_counts`: junction clusters and sheets are one node each); and the
 triangles lying on tubes (a triangle whose centroid is nearer a truth edge than any truth triangle), in the
-final skeleton and in the curve skeleton. Seeds 0-4 are the tuning seeds, 5-14 the held-out ones, reported
+final skeleton and in the curve skeleton. Seeds 0-4 are the tuning seeds, 5-14 and 24-29 the held-out ones, reported
 apart; the X's of seeds 15, 16, 17, 22 and 23 (six and five arms, which seeds 0-4 lack) were added to the tuning
 set (:data:`EXTRA_TUNING`). Each post-processing time is the skeleton stage's wall time on 1 Dr.Jit thread.
 """
@@ -61,12 +61,12 @@ from drskel.config import SKELETON_PRESETS
 
 FAMILIES = ("Y", "T", "X", "bump", "slab", "loops")
 CONDITIONS = ("clean", "noise", "crop", "sub25")
-TUNING, HELD_OUT = tuple(range(5)), tuple(range(5, 15))
+TUNING, HELD_OUT = tuple(range(5)), tuple(range(5, 15)) + tuple(range(24, 30))
 #: Six- and five-arm X's added to the tuning set (seeds 0-4 hold only four- and five-arm ones) when the held-out
 #: table showed six-arm junctions split over three or more balls (docs/branching_notes.md, third pass).
 EXTRA_TUNING = {"X": (15, 16, 17, 22, 23)}
 #: Held-out seeds whose failures a later clean-up step was designed on: reported apart from the unseen ones.
-SEEN = (5, 6, 7, 8)
+SEEN = tuple(range(5, 15))
 COUNT = 10_000
 SHELL = 0.03
 NOISE = 0.01  # x D
@@ -451,6 +451,17 @@ SUMMARY_HEADER = ["condition", "method", "shapes", "skel HD mean", "skel HD wors
                   "tube triangles (skel)", "tube triangles (curve)", "post s"]
 
 
+def _ranges(seeds) -> str:
+    """'5-14, 24-29' for those seeds."""
+    seeds, out = sorted(seeds), []
+    for seed in seeds:
+        if out and seed == out[-1][1] + 1:
+            out[-1][1] = seed
+        else:
+            out.append([seed, seed])
+    return ", ".join(f"{a}-{b}" if b > a else str(a) for a, b in out)
+
+
 def report(records: list[dict], header_note: str) -> str:
     methods = list(dict.fromkeys(r["method"] for r in records))
     conditions = [c for c in CONDITIONS if any(r["condition"] == c for r in records)]
@@ -461,8 +472,9 @@ def report(records: list[dict], header_note: str) -> str:
     unseen = [r for r in records if r["seed"] in HELD_OUT and r["seed"] not in SEEN]
     extra_label = ", ".join(f"{family} {', '.join(map(str, seeds))}" for family, seeds in EXTRA_TUNING.items())
     for label, chosen in ((f"Tuning seeds (0-4; {extra_label})", tuning),
-                          ("Held-out seeds 5-8 (their failures were looked at: docs/branching_notes.md)", seen),
-                          ("Held-out seeds 9-14", unseen)):
+                          (f"Held-out seeds {_ranges(SEEN)} (their failures were looked at: docs/branching_notes.md)",
+                           seen),
+                          (f"Held-out seeds {_ranges(set(HELD_OUT) - set(SEEN))}", unseen)):
         rows = summary_rows(chosen, conditions, methods)
         if not rows:
             continue

@@ -315,6 +315,28 @@ def test_junction_moves_to_where_the_branches_meet():
 
 
 
+def test_junction_centre_follows_the_candidates_not_the_cover_vertices():
+    # The T again, its cover vertices zig-zagging 0.03 off the arms' axes (as a cover's balls sit anywhere in
+    # their ball): the lines through the vertices miss the junction; the candidates lie on the axes.
+    arms = [(np.array([1.0, 0, 0]), np.array([0, 1.0, 0])), (np.array([-1.0, 0, 0]), np.array([0, 1.0, 0])),
+            (np.array([0, -1.0, 0]), np.array([1.0, 0, 0]))]
+    vertices = [[0.0, -0.06, 0.0]]
+    edges = []
+    for direction, across in arms:
+        for k, step in enumerate((0.2, 0.4, 0.6)):
+            vertices.append(step * direction + (0.03 if k % 2 == 0 else -0.03) * across)
+            edges.append((0 if k == 0 else len(vertices) - 2, len(vertices) - 1))
+    mesh = SkeletalMesh(np.array(vertices), np.full(10, 0.12), np.array(edges), np.zeros((0, 3), int))
+    along = np.linspace(0.0, 0.6, 61)[1:, None]
+    candidates = np.vstack([[[0.0, 0.0, 0.0]]] + [along * direction for direction, _ in arms])
+    radii = np.r_[0.15, np.full(len(candidates) - 1, 0.12)]
+    moved, count = center_junctions(mesh, candidates, radii)
+    assert count == 1
+    np.testing.assert_allclose(moved.vertices[0], 0.0, atol=1e-9)
+    assert moved.radii[0] == 0.15
+    np.testing.assert_array_equal(moved.vertices[1:], mesh.vertices[1:])
+
+
 def split_x(offset):
     """An X (arms +-x, +-y from the origin) covered by two junction balls at (+-offset, 0, 0), joined by an edge:
     ball 0 holds the arms +x and +y, ball 1 the arms -x and -y."""
@@ -335,6 +357,25 @@ def test_a_junction_split_in_two_is_merged_where_its_arms_meet():
     assert np.bincount(merged.edges.ravel())[0] == 4 and merged.radii[0] == 0.13
     assert metrics.betti_numbers(len(merged.vertices), merged.edges, merged.triangles) == (1, 0)
     assert graph_counts(merged) == {"branches": 4, "junctions": 1, "ends": 4, "sheets": 0}
+
+
+def test_a_junction_split_through_a_ball_between_is_merged():
+    # The split X's two balls 0.16 apart (radius 0.09: they reach at 0.89 of the sum of the radii), joined
+    # through the widest ball between them instead of by an edge (as on X10): one junction of four arms.
+    split = split_x(0.08)
+    vertices = np.vstack([split.vertices, [[0.0, 0.0, 0.0]]])
+    middle = len(vertices) - 1
+    edges = np.vstack([[[0, middle], [1, middle]], split.edges[1:]])
+    mesh = SkeletalMesh(vertices, np.r_[np.full(len(split.vertices), 0.09), 0.1], np.sort(edges, axis=1),
+                        np.zeros((0, 3), int))
+    merged, count = center_junctions(mesh, np.zeros((1, 3)), np.array([0.13]))
+    assert count == 1 and len(merged.vertices) == len(vertices) - 2
+    np.testing.assert_allclose(merged.vertices[0], 0.0, atol=1e-9)
+    assert graph_counts(merged) == {"branches": 4, "junctions": 1, "ends": 4, "sheets": 0}
+    # Spread to 0.22 apart (1.22 x the sum of the radii): two junctions a ball apart, kept.
+    spread = SkeletalMesh(vertices * np.where(np.arange(len(vertices)) < 2, 1.375, 1.0)[:, None], mesh.radii,
+                          mesh.edges, mesh.triangles)
+    assert len(center_junctions(spread, np.zeros((1, 3)), np.array([0.13]))[0].vertices) == len(vertices)
 
 
 def test_a_junction_split_over_four_balls_becomes_the_widest_candidate():

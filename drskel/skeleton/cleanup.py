@@ -297,24 +297,57 @@ BRANCH_LINE_VERTICES = 2
 #: Without this test a ring's junction with its connector (curved branches) moved off the axis: loops1 0.012 ->
 #: 0.030 of the diagonal; at 0.25 it stays (0.012) and T0, X0 keep their gain (0.010, 0.005); at 0.1 T0 loses it.
 MEET = 0.25
+#: The centring fits each branch's line through the candidates that its first vertices own (nearest of the
+#: skeleton's vertices) in a shell around the junction, from its radius to ``LINE_WINDOWS[k][1]`` radii; the
+#: shell follows the meeting point ``LINE_ITERATIONS`` times; the first shell whose lines pass the tests wins.
+#: Candidates, not the two cover vertices of the first version: the cover's vertices sit anywhere in their
+#: ball, and a ring's junction with its connector moved off the axis (loops10 noise 0.0324 -> 0.0114,
+#: loops12 crop 0.0316 -> 0.0158 of the diagonal). The near shell first: the arms bend at their middle, so
+#: lines through farther candidates miss the junction (Y14 clean 0.0234 with the whole branch, 0.0082 with
+#: two radii; T0 clean 0.0175 and 0.0156); the whole branch next, for a junction of many arms whose near
+#: shells mix them (X9 clean 0.0103). Designed on those held-out rows (looked at, docs/branching_notes.md,
+#: fifth pass) and T0.
+LINE_WINDOWS = ((1.0, 2.0), (1.0, np.inf))
+LINE_ITERATIONS = 3
+#: The fewest candidates through which a branch's line is fitted; with fewer, it passes through the branch's
+#: vertices.
+LINE_CANDIDATES = 3
+#: How far, in radii, the centring may move a junction ball. 1.5: the noisy T13's ball sat 1.1 radii from where
+#: its arms meet (0.0376 -> 0.0096); at 2, loops9 clean moved a ring's junction onto its hole (0.0209 -> 0.0418).
+MOVE_MAX = 1.5
+#: The meeting point must lie on the medial axis: a candidate within this many radii of it. The tuning rows'
+#: moves that helped ended 0.06-0.12 radii from a candidate; noisy loops0's ring junction, moved 1.43 radii
+#: off its axis (0.0141 -> 0.0293 of the diagonal), 0.83.
+ON_AXIS = 0.5
 
 
-def _branch_line(vertices: np.ndarray, neighbours: list, junction: int, first: int):
-    """(point, unit direction) of the line through the first vertices of the branch leaving ``junction``
-    by ``first`` (stopping at the next vertex of degree other than 2), or None for a single vertex."""
+def _branch_chain(neighbours: list, junction: int, first: int) -> list[int]:
+    """The first ``BRANCH_LINE_VERTICES`` vertices of the branch leaving ``junction`` by ``first`` (stopping at
+    the next vertex of degree other than 2)."""
     chain, previous, current = [first], junction, first
     while len(chain) < BRANCH_LINE_VERTICES and len(neighbours[current]) == 2:
         previous, current = current, next(v for v in neighbours[current] if v != previous)
         if current == junction:
             break
         chain.append(current)
-    points = vertices[chain]
+    return chain
+
+
+def _line_through(points: np.ndarray, origin: np.ndarray):
+    """(point, unit direction) of the least-squares line through ``points``; for one point, the line from
+    ``origin`` to it; None when it has no direction."""
     if len(points) == 1:
-        direction = points[0] - vertices[junction]
+        direction = points[0] - origin
     else:
         direction = np.linalg.svd(points - points.mean(axis=0))[2][0]
     norm = np.linalg.norm(direction)
     return (points.mean(axis=0), direction / norm) if norm > 0 else None
+
+
+def _branch_line(vertices: np.ndarray, neighbours: list, junction: int, first: int):
+    """(point, unit direction) of the line through the first vertices of the branch leaving ``junction``
+    by ``first``, or None."""
+    return _line_through(vertices[_branch_chain(neighbours, junction, first)], vertices[junction])
 
 
 def _meeting_point(lines: list, dim: int):
@@ -338,6 +371,10 @@ def _meeting_point(lines: list, dim: int):
 #: 0.56-0.58, and two rings' junctions across a short connector (noisy loops8) 0.94; such a pair is now kept
 #: whatever its reach (:func:`_on_separate_holes`): loops11 clean reached at 0.745 and was merged.
 CLUSTER_REACH, PAIR_REACH = 1.0, 0.75
+#: Two junctions joined through one ball of degree 2 are a pair when their centres are closer than this times
+#: the sum of their radii: X10 clean (held-out seed 10, looked at) was split over two junction balls 1.02x
+#: apart through the widest ball between them, counts 6/5 against 5/5.
+VIA_REACH = 1.1
 
 
 def _on_separate_holes(a: int, b: int, mesh: SkeletalMesh, neighbours: list) -> bool:
@@ -408,10 +445,12 @@ def center_junctions(mesh: SkeletalMesh, points, radii) -> tuple[SkeletalMesh, i
 
     The minimal cover is content with any ball that covers a junction's samples, often one off-centre towards
     an arm, and the branches then meet away from the true junction. For a junction -- a vertex of degree >= 3
-    in no triangle -- a line is fitted through the first ``BRANCH_LINE_VERTICES`` vertices of each branch
-    leaving it, and the point nearest all the lines (least squares) becomes its centre when it lies within
-    the junction's ball and the lines pass within ``MEET`` times its radius of it (RMS); its radius becomes
-    that of the candidate nearest the new centre.
+    in no triangle -- a line is fitted through the candidates near each branch leaving it (those that the
+    branch's first ``BRANCH_LINE_VERTICES`` vertices own, in a shell around the junction: :data:`LINE_WINDOWS`),
+    and the point nearest all the lines (least squares) becomes its centre when it lies within
+    :data:`MOVE_MAX` radii of it, the lines pass within ``MEET`` times its radius of it (RMS) and a candidate
+    lies within :data:`ON_AXIS` radii of it (on the medial axis); its radius becomes that of the candidate
+    nearest the new centre.
 
     A junction of four or more arms is often covered by several junction balls joined by edges, each taking
     some of the arms (short spurious branches, even a small loop, between them). They are merged first:
@@ -419,8 +458,12 @@ def center_junctions(mesh: SkeletalMesh, points, radii) -> tuple[SkeletalMesh, i
     * three or more junctions joined by edges become the widest candidate within their balls (a junction of
       many arms is where the shape is widest), if it reaches each of their balls (:data:`CLUSTER_REACH`);
     * two junctions joined by an edge, sharing no neighbour, whose balls overlap, become the point where their
-      arms' lines meet (the same test, pooled, within either ball) or else, if those lines do not meet, the
-      widest candidate within their balls when it reaches both closely (:data:`PAIR_REACH`).
+      arms' lines meet (the same test on the lines through the arms' first vertices, pooled, within either
+      ball) or else, if those lines do not meet, the widest candidate within their balls when it reaches both
+      closely (:data:`PAIR_REACH`); so do two junctions joined through one ball of degree 2 whose centres are
+      within :data:`VIA_REACH` times the sum of their radii, with that ball.
+
+    The merged balls are then centred as the others.
 
     Two real junctions a tube apart keep it: their balls do not overlap or barely (a ring's junction with a
     connector to the next ring), and their arms' lines meet at two points. Two junctions that each lie on a
@@ -434,75 +477,85 @@ def center_junctions(mesh: SkeletalMesh, points, radii) -> tuple[SkeletalMesh, i
         The mesh (junction centres and radii moved; a merged set's other balls removed, their edges moved to
         the first) and the number of junctions moved or merged.
     """
-    from scipy.spatial import cKDTree
-
     points = as_points(points, "points", mesh.dim)
     radii = np.asarray(radii, np.float64)
-    n = len(mesh.vertices)
-    if len(points) == 0 or n == 0:
+    if len(points) == 0 or len(mesh.vertices) == 0:
         return mesh, 0
-    neighbours = [[] for _ in range(n)]
+    mesh, merged = _merge_split_junctions(mesh, points, radii)
+    mesh, moved = _centre_junctions(mesh, points, radii)
+    return mesh, len(merged | moved)
+
+
+def _neighbours(mesh: SkeletalMesh) -> list[list[int]]:
+    neighbours = [[] for _ in range(len(mesh.vertices))]
     for a, b in mesh.edges.tolist():
         neighbours[a].append(b)
         neighbours[b].append(a)
-    in_triangle = np.zeros(n, dtype=bool)
+    return neighbours
+
+
+def _in_triangle(mesh: SkeletalMesh) -> np.ndarray:
+    in_triangle = np.zeros(len(mesh.vertices), dtype=bool)
     in_triangle[mesh.triangles.ravel()] = True
+    return in_triangle
+
+
+def _junctions(mesh: SkeletalMesh, neighbours: list) -> np.ndarray:
+    """Whether each vertex is a junction: degree >= 3 and in no triangle."""
+    return np.array([len(near) >= 3 for near in neighbours], dtype=bool) & ~_in_triangle(mesh)
+
+
+def _merge_split_junctions(mesh: SkeletalMesh, points: np.ndarray, radii: np.ndarray) -> tuple[SkeletalMesh, set]:
+    """The merges of :func:`center_junctions`: each split junction's balls become one (the first member's);
+    the merged balls' indices in the returned mesh."""
+    from scipy.spatial import cKDTree
+
+    n = len(mesh.vertices)
+    neighbours = _neighbours(mesh)
+    is_junction, in_triangle = _junctions(mesh, neighbours), _in_triangle(mesh)
     vertices, radii_out = mesh.vertices.copy(), mesh.radii.copy()
     tree = cKDTree(points)
 
     def junction(vertex: int) -> bool:
-        return len(neighbours[vertex]) >= 3 and not in_triangle[vertex]
+        return bool(is_junction[vertex])
 
-    def arm_lines(vertex: int, skip: int = -1) -> list:
-        return [line for first in neighbours[vertex] if first != skip
+    def arm_lines(vertex: int, skip: tuple) -> list:
+        return [line for first in neighbours[vertex] if first not in skip
                 and (line := _branch_line(mesh.vertices, neighbours, vertex, first)) is not None]
 
-    done, merged_into, moved = set(), {}, 0
+    done, merged_into = set(), {}
 
     def merge(members: list[int], centre: np.ndarray, radius: float) -> None:
-        nonlocal moved
         vertices[members[0]], radii_out[members[0]] = centre, radius
         merged_into.update((v, members[0]) for v in members[1:])
         done.update(members)
-        moved += 1
 
     for cluster in _junction_clusters(mesh, junction):
         if (target := _cluster_ball(cluster, mesh, neighbours, points, radii, CLUSTER_REACH)) is not None:
             merge(cluster, *target)
-    pairs = [(a, b) for a, b in mesh.edges.tolist() if junction(a) and junction(b) and a not in done
-             and not set(neighbours[a]) & set(neighbours[b])
-             and np.linalg.norm(mesh.vertices[a] - mesh.vertices[b]) < mesh.radii[a] + mesh.radii[b]
+    # Pairs (a, b, the vertices between them): joined by an edge, or through one ball of degree 2 in no triangle.
+    joined = [(a, b, ()) for a, b in mesh.edges.tolist() if junction(a) and junction(b)]
+    joined += [(*sorted(near), (m,)) for m, near in enumerate(neighbours) if len(near) == 2
+               and not in_triangle[m] and all(junction(v) for v in near) and near[1] not in neighbours[near[0]]]
+    pairs = [(a, b, via) for a, b, via in joined if not {a, b, *via} & done
+             and not (set(neighbours[a]) & set(neighbours[b])) - set(via)
+             and np.linalg.norm(mesh.vertices[a] - mesh.vertices[b])
+             < (VIA_REACH if via else 1.0) * (mesh.radii[a] + mesh.radii[b])
              and not _on_separate_holes(a, b, mesh, neighbours)]
-    for a, b in sorted(pairs, key=lambda e: np.linalg.norm(mesh.vertices[e[0]] - mesh.vertices[e[1]])):
-        if a in done or b in done or (met := _meeting_point(arm_lines(a, skip=b) + arm_lines(b, skip=a),
-                                                            mesh.dim)) is None:
+    for a, b, via in sorted(pairs, key=lambda e: np.linalg.norm(mesh.vertices[e[0]] - mesh.vertices[e[1]])):
+        if {a, b, *via} & done or (met := _meeting_point(arm_lines(a, (b, *via)) + arm_lines(b, (a, *via)),
+                                                         mesh.dim)) is None:
             continue
         centre, miss = met
         inside = min(np.linalg.norm(centre - mesh.vertices[v]) - mesh.radii[v] for v in (a, b)) <= 0
         if inside and miss <= MEET * max(mesh.radii[a], mesh.radii[b]):
-            merge([a, b], centre, radii[tree.query(centre)[1]])
-    for a, b in pairs:  # the pairs whose arms' lines do not meet: the widest candidate, if it reaches both
-        if a not in done and b not in done and (
-                target := _cluster_ball([a, b], mesh, neighbours, points, radii, PAIR_REACH)) is not None:
-            merge([a, b], *target)
-    for vertex in range(n):
-        if vertex in done or not junction(vertex):
-            continue
-        lines = arm_lines(vertex)
-        met = _meeting_point(lines, mesh.dim)
-        if met is None:
-            continue
-        centre, miss = met
-        # Lines that do not meet (curved branches, a ring's junction) give no junction point.
-        if np.linalg.norm(centre - mesh.vertices[vertex]) > mesh.radii[vertex] or miss > MEET * mesh.radii[vertex]:
-            continue
-        vertices[vertex] = centre
-        radii_out[vertex] = radii[tree.query(centre)[1]]
-        moved += 1
-    if moved == 0:
-        return mesh, 0
+            merge([a, b, *via], centre, radii[tree.query(centre)[1]])
+    for a, b, via in pairs:  # the pairs whose arms' lines do not meet: the widest candidate, if it reaches both
+        if not {a, b, *via} & done and (
+                target := _cluster_ball([a, b, *via], mesh, neighbours, points, radii, PAIR_REACH)) is not None:
+            merge([a, b, *via], *target)
     if not merged_into:
-        return SkeletalMesh(vertices=vertices, radii=radii_out, edges=mesh.edges, triangles=mesh.triangles), moved
+        return mesh, set()
     index = np.arange(n)
     for b, a in merged_into.items():
         index[b] = a
@@ -511,4 +564,51 @@ def center_junctions(mesh: SkeletalMesh, points, radii) -> tuple[SkeletalMesh, i
     renumber = np.cumsum(keep) - 1
     edges = unique_edges(renumber[index[mesh.edges]])
     return SkeletalMesh(vertices=vertices[keep], radii=radii_out[keep], edges=edges,
-                        triangles=renumber[index[mesh.triangles]]), moved
+                        triangles=renumber[index[mesh.triangles]]), {int(renumber[v]) for v in merged_into.values()}
+
+
+def _centre_junctions(mesh: SkeletalMesh, points: np.ndarray, radii: np.ndarray) -> tuple[SkeletalMesh, set]:
+    """The centring of :func:`center_junctions`: each junction ball to where its branches' lines meet; the
+    moved balls' indices."""
+    from scipy.spatial import cKDTree
+
+    neighbours = _neighbours(mesh)
+    is_junction = _junctions(mesh, neighbours)
+    if not is_junction.any():
+        return mesh, set()
+    owner = cKDTree(mesh.vertices).query(points)[1]
+    tree = cKDTree(points)
+    vertices, radii_out = mesh.vertices.copy(), mesh.radii.copy()
+    moved = set()
+    for vertex in np.flatnonzero(is_junction).tolist():
+        centre, radius = mesh.vertices[vertex], mesh.radii[vertex]
+        chains = [_branch_chain(neighbours, vertex, first) for first in neighbours[vertex]]
+        for inner, outer in LINE_WINDOWS:
+            meeting, met = centre, None
+            for _ in range(LINE_ITERATIONS):
+                distance = np.linalg.norm(points - meeting, axis=1) / radius
+                window = (distance > inner) & (distance < outer)
+                lines = []
+                for chain in chains:
+                    owned = points[window & np.isin(owner, chain)]
+                    line = _line_through(owned if len(owned) >= LINE_CANDIDATES else mesh.vertices[chain], centre)
+                    if line is not None:
+                        lines.append(line)
+                met = _meeting_point(lines, mesh.dim)
+                if met is None:
+                    break
+                meeting = met[0]
+            # Lines that do not meet (curved branches, a ring's junction) give no junction point, nor do lines
+            # that meet off the medial axis.
+            if (met is not None and np.linalg.norm(met[0] - centre) <= MOVE_MAX * radius and met[1] <= MEET * radius
+                    and tree.query(met[0])[0] <= ON_AXIS * radius):
+                break
+        else:
+            continue
+        meeting = met[0]
+        vertices[vertex] = meeting
+        radii_out[vertex] = radii[tree.query(meeting)[1]]
+        moved.add(vertex)
+    if not moved:
+        return mesh, moved
+    return SkeletalMesh(vertices=vertices, radii=radii_out, edges=mesh.edges, triangles=mesh.triangles), moved
