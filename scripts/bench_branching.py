@@ -462,7 +462,8 @@ def _ranges(seeds) -> str:
     return ", ".join(f"{a}-{b}" if b > a else str(a) for a, b in out)
 
 
-def report(records: list[dict], header_note: str) -> str:
+def report(records: list[dict], header_note: str, with_notes: bool = True) -> str:
+    """The markdown of ``records``; ``with_notes``: docs/branching_notes.md appended (the hand-written story)."""
     methods = list(dict.fromkeys(r["method"] for r in records))
     conditions = [c for c in CONDITIONS if any(r["condition"] == c for r in records)]
     out = ["# Branching shapes: 3D skeletons against exact ones (`scripts/bench_branching.py`)\n", header_note, ""]
@@ -501,8 +502,10 @@ def report(records: list[dict], header_note: str) -> str:
         rows.append(cells)
     out.append(tables.markdown_table(["shape", "condition"] + methods, rows))
     notes = tables.DOCS / "branching_notes.md"
-    if notes.exists():
+    if with_notes and notes.exists():
         out.append("\n" + notes.read_text())
+    elif notes.exists():
+        out.append("\nWhat was run and why, what each step did, what is missed: `docs/branching_notes.md`.")
     return "\n".join(out)
 
 
@@ -563,7 +566,7 @@ def main() -> int:
         return 0
     mcf = _mcf_records(args.mcf) if args.mcf is not None else []
     if args.report_only:
-        (out / "branching.md").write_text(report(tables.read_csv(csv_path) + mcf, note))
+        (out / "branching.md").write_text(report(tables.read_csv(csv_path) + mcf, note, out.resolve() == tables.DOCS.resolve()))
         return 0
 
     import drskel  # noqa: F401  (chooses the libLLVM before Dr.Jit loads)
@@ -601,7 +604,7 @@ def main() -> int:
                   flush=True)
         print(f"  {time.perf_counter() - tic:.0f} s, load {Path('/proc/loadavg').read_text().split()[0]}", flush=True)
     if not args.fit_only:
-        (out / "branching.md").write_text(report(records + mcf, note))
+        (out / "branching.md").write_text(report(records + mcf, note, out.resolve() == tables.DOCS.resolve()))
         if args.sheet:
             sheet_jobs = [(generate(f, args.seeds[0]), "clean") for f in args.families]
             contact_sheet(out / "branching_sheet.png", sheet_jobs, fit_config,

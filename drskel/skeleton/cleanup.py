@@ -312,7 +312,7 @@ LINE_ITERATIONS = 3
 #: The fewest candidates through which a branch's line is fitted; with fewer, it passes through the branch's
 #: vertices.
 LINE_CANDIDATES = 3
-#: How far, in radii, the centring may move a junction ball. 1.5: the noisy T13's ball sat 1.1 radii from where
+#: How far, in radii, the centring may move a junction ball. 1.5: the noisy T13's ball sat 1.2 radii from where
 #: its arms meet (0.0376 -> 0.0096); at 2, loops9 clean moved a ring's junction onto its hole (0.0209 -> 0.0418).
 MOVE_MAX = 1.5
 #: The meeting point must lie on the medial axis: a candidate within this many radii of it. The tuning rows'
