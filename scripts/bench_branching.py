@@ -552,6 +552,7 @@ def main() -> int:
     if args.quick and args.out is None:
         parser.error("--quick needs --out (it must not overwrite docs/)")
     csv_path = out / "branching.csv"
+    with_notes = out.resolve() == tables.DOCS.resolve()  # only docs/branching.md carries the notes
     note = ("Protocol: the docstring of `scripts/bench_branching.py` (exact sphere-swept shapes, 10 000 points with "
             "exact normals, the `fast` fit, one Dr.Jit thread). *before*: the `fast` skeleton preset as it was; the "
             "other drskel columns add the clean-up steps of issue 16, *final* all of them (the `branching` preset); "
@@ -566,7 +567,7 @@ def main() -> int:
         return 0
     mcf = _mcf_records(args.mcf) if args.mcf is not None else []
     if args.report_only:
-        (out / "branching.md").write_text(report(tables.read_csv(csv_path) + mcf, note, out.resolve() == tables.DOCS.resolve()))
+        (out / "branching.md").write_text(report(tables.read_csv(csv_path) + mcf, note, with_notes))
         return 0
 
     import drskel  # noqa: F401  (chooses the libLLVM before Dr.Jit loads)
@@ -604,7 +605,7 @@ def main() -> int:
                   flush=True)
         print(f"  {time.perf_counter() - tic:.0f} s, load {Path('/proc/loadavg').read_text().split()[0]}", flush=True)
     if not args.fit_only:
-        (out / "branching.md").write_text(report(records + mcf, note, out.resolve() == tables.DOCS.resolve()))
+        (out / "branching.md").write_text(report(records + mcf, note, with_notes))
         if args.sheet:
             sheet_jobs = [(generate(f, args.seeds[0]), "clean") for f in args.families]
             contact_sheet(out / "branching_sheet.png", sheet_jobs, fit_config,

@@ -111,8 +111,7 @@ def extend_ends(mesh: SkeletalMesh, points, radii, delta: float) -> tuple[Skelet
     tree = cKDTree(points)
     vertices, radii_out, edges = list(mesh.vertices), list(mesh.radii), [tuple(e) for e in mesh.edges.tolist()]
     degree = np.bincount(mesh.edges.ravel(), minlength=len(mesh.vertices))
-    in_triangle = np.zeros(len(mesh.vertices), dtype=bool)
-    in_triangle[mesh.triangles.ravel()] = True
+    in_triangle = mesh.in_triangle
     neighbour = {}
     for a, b in mesh.edges.tolist():
         neighbour[a], neighbour[b] = b, a
@@ -494,15 +493,9 @@ def _neighbours(mesh: SkeletalMesh) -> list[list[int]]:
     return neighbours
 
 
-def _in_triangle(mesh: SkeletalMesh) -> np.ndarray:
-    in_triangle = np.zeros(len(mesh.vertices), dtype=bool)
-    in_triangle[mesh.triangles.ravel()] = True
-    return in_triangle
-
-
 def _junctions(mesh: SkeletalMesh, neighbours: list) -> np.ndarray:
     """Whether each vertex is a junction: degree >= 3 and in no triangle."""
-    return np.array([len(near) >= 3 for near in neighbours], dtype=bool) & ~_in_triangle(mesh)
+    return np.array([len(near) >= 3 for near in neighbours], dtype=bool) & ~mesh.in_triangle
 
 
 def _merge_split_junctions(mesh: SkeletalMesh, points: np.ndarray, radii: np.ndarray) -> tuple[SkeletalMesh, set]:
@@ -512,7 +505,7 @@ def _merge_split_junctions(mesh: SkeletalMesh, points: np.ndarray, radii: np.nda
 
     n = len(mesh.vertices)
     neighbours = _neighbours(mesh)
-    is_junction, in_triangle = _junctions(mesh, neighbours), _in_triangle(mesh)
+    is_junction, in_triangle = _junctions(mesh, neighbours), mesh.in_triangle
     vertices, radii_out = mesh.vertices.copy(), mesh.radii.copy()
     tree = cKDTree(points)
 
@@ -581,34 +574,43 @@ def _centre_junctions(mesh: SkeletalMesh, points: np.ndarray, radii: np.ndarray)
     vertices, radii_out = mesh.vertices.copy(), mesh.radii.copy()
     moved = set()
     for vertex in np.flatnonzero(is_junction).tolist():
-        centre, radius = mesh.vertices[vertex], mesh.radii[vertex]
         chains = [_branch_chain(neighbours, vertex, first) for first in neighbours[vertex]]
-        for inner, outer in LINE_WINDOWS:
-            meeting, met = centre, None
-            for _ in range(LINE_ITERATIONS):
-                distance = np.linalg.norm(points - meeting, axis=1) / radius
-                window = (distance > inner) & (distance < outer)
-                lines = []
-                for chain in chains:
-                    owned = points[window & np.isin(owner, chain)]
-                    line = _line_through(owned if len(owned) >= LINE_CANDIDATES else mesh.vertices[chain], centre)
-                    if line is not None:
-                        lines.append(line)
-                met = _meeting_point(lines, mesh.dim)
-                if met is None:
-                    break
-                meeting = met[0]
-            # Lines that do not meet (curved branches, a ring's junction) give no junction point, nor do lines
-            # that meet off the medial axis.
-            if (met is not None and np.linalg.norm(met[0] - centre) <= MOVE_MAX * radius and met[1] <= MEET * radius
-                    and tree.query(met[0])[0] <= ON_AXIS * radius):
-                break
-        else:
-            continue
-        meeting = met[0]
-        vertices[vertex] = meeting
-        radii_out[vertex] = radii[tree.query(meeting)[1]]
-        moved.add(vertex)
+        found = _junction_point(mesh, vertex, chains, points, owner, tree)
+        if found is not None:
+            vertices[vertex], nearest = found
+            radii_out[vertex] = radii[nearest]
+            moved.add(vertex)
     if not moved:
         return mesh, moved
     return SkeletalMesh(vertices=vertices, radii=radii_out, edges=mesh.edges, triangles=mesh.triangles), moved
+
+
+def _junction_point(mesh: SkeletalMesh, vertex: int, chains: list, points: np.ndarray, owner: np.ndarray, tree):
+    """(meeting point, index of the candidate nearest it) of the lines of junction ``vertex``'s branches
+    (``chains``, their first vertices; ``owner``, each candidate's nearest vertex), or None when no shell of
+    :data:`LINE_WINDOWS` gives lines that pass the tests of :func:`center_junctions`."""
+    centre, radius = mesh.vertices[vertex], mesh.radii[vertex]
+    owned_by = [np.isin(owner, chain) for chain in chains]
+    for inner, outer in LINE_WINDOWS:
+        meeting, met = centre, None
+        for _ in range(LINE_ITERATIONS):
+            distance = np.linalg.norm(points - meeting, axis=1) / radius
+            window = (distance > inner) & (distance < outer)
+            lines = []
+            for chain, owned in zip(chains, owned_by):
+                near = points[window & owned]
+                line = _line_through(near if len(near) >= LINE_CANDIDATES else mesh.vertices[chain], centre)
+                if line is not None:
+                    lines.append(line)
+            met = _meeting_point(lines, mesh.dim)
+            if met is None:
+                break
+            meeting = met[0]
+        if met is None:
+            continue
+        # Lines that do not meet (curved branches, a ring's junction) give no junction point, nor do lines that
+        # meet off the medial axis.
+        gap, nearest = tree.query(met[0])
+        if np.linalg.norm(met[0] - centre) <= MOVE_MAX * radius and met[1] <= MEET * radius and gap <= ON_AXIS * radius:
+            return met[0], nearest
+    return None

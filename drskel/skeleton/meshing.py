@@ -64,6 +64,13 @@ class SkeletalMesh:
         """Dimension of the vertices (2 or 3)."""
         return self.vertices.shape[1]
 
+    @property
+    def in_triangle(self) -> np.ndarray:
+        """Whether each vertex is a corner of a triangle, shape (n,), bool."""
+        in_triangle = np.zeros(len(self.vertices), dtype=bool)
+        in_triangle[self.triangles.ravel()] = True
+        return in_triangle
+
 
 def regular_triangulation(points, weights, joggle: bool = False) -> np.ndarray:
     """Regular (weighted Delaunay) triangulation of weighted points.
@@ -500,8 +507,7 @@ def prune_ends(mesh: SkeletalMesh, prunable: Callable[[int], bool],
     for a, b in mesh.edges.tolist():
         neighbours[a].add(b)
         neighbours[b].add(a)
-    in_triangle = np.zeros(n, dtype=bool)
-    in_triangle[mesh.triangles.ravel()] = True
+    in_triangle = mesh.in_triangle
 
     def removable(vertex: int) -> bool:
         if in_triangle[vertex] or len(neighbours[vertex]) != 1:
