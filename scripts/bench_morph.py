@@ -3,6 +3,7 @@ training (it reads each run's morph.npz and the exact SDFs, nothing of the fit).
 
     PYTHONPATH=. python scripts/bench_morph.py --out out/bench_morph [--pairs translation ellipse ...]
         [--methods adaptive nise] [--threads 1] [--ends exact] [--evaluate-only]
+    PYTHONPATH=. python scripts/bench_morph.py --chamfer-floor
 
 Writes ``bench_morph.csv`` (pair, method, metric, value, target, met), ``bench_morph.png`` (V(t)/V* of every
 run) and each run's folder (``python -m drskel.morph``'s outputs). The CSV holds the runs of this invocation only:
@@ -14,7 +15,8 @@ all of them in ``--pairs`` / ``--methods`` (it trains only what is missing). Met
   ``drift_jittered``: the same count with one uniformly drawn point per cell (unbiased on shapes aligned with
   the grid);
 * iou_t0, iou_t1: IoU of {f(., i) < 0} with the exact shape; chamfer_t0/t1: Chamfer distance of the zero
-  contour / surface to the exact one, as a fraction of the box side (2);
+  contour / surface to the exact one, as a fraction of the box side (2); in 3D between 200 000 area-uniform
+  points a side (``--chamfer-floor`` prints what the exact shapes read against themselves);
 * iou_mid (translation): IoU at t = 0.5 with the exactly translated shape;
 * lse_rms, eikonal_rms: residuals at space-time points in the band |f| < 0.05;
 * particles: mean |g1| of points of S0 advected by V (RK4) to t = 1, as a fraction of the box side;
@@ -42,7 +44,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from drskel.morph.shapes import Polygon, builtin, grid_points, surface_points  # noqa: E402
+from drskel.morph.shapes import Polygon, builtin, grid_points, projected, surface_points  # noqa: E402
 
 #: The bench's schedule (2D): see docs/morph.md for how it was chosen.
 BENCH_2D = dict(width=64, batch=2048, batch_ends=512, batch_surface=256, pretrain_steps=200, steps=3000, lr=5e-4,
@@ -91,6 +93,45 @@ def default_font() -> Path | None:
 
 
 # ---------------------------------------------------------------------- the evaluator
+#: 3D Chamfer: points drawn area-uniformly on each surface. With the 4 000 Newton-projected points and 8 000
+#: marching-cubes vertices used before, two samplings of the same exact surface were already 0.46-0.95 % of the
+#: box side apart (the target is 0.5 %); at 200 000 a side, 0.07-0.11 % (docs/morph.md, "The 3D Chamfer floor").
+CHAMFER_SAMPLES_3D = 200_000
+
+
+def mesh_samples(values, count: int, seed: int) -> np.ndarray:
+    """``count`` points drawn area-uniformly on the marching-cubes surface f = 0 of an (R, R, R) grid of values
+    over the cell centres of [-1, 1]^3 (:func:`drskel.io.clouds.sample_mesh`)."""
+    from skimage.measure import marching_cubes
+
+    from drskel.io.clouds import sample_mesh
+    from drskel.viz.frames import box_coordinates
+
+    vertices, faces = marching_cubes(values, 0.0)[:2]
+    points, _ = sample_mesh(box_coordinates(vertices, values.shape[0]), faces, count, np.random.default_rng(seed))
+    return points
+
+
+def exact_surface_samples(target, resolution: int, seed: int, count: int = CHAMFER_SAMPLES_3D) -> np.ndarray:
+    """Points area-uniform on the exact surface {g = 0}: drawn on its marching cubes, then Newton-projected onto it."""
+    return projected(target, mesh_samples(target.values(grid_points(3, resolution))[0].reshape((resolution,) * 3),
+                                          count, seed))
+
+
+def chamfer_floor(resolution: int = 128) -> dict:
+    """The 3D Chamfer measure of each exact shape against itself (its marching cubes at ``resolution``^3 against
+    its exact surface): what a field equal to the exact distance reads, the least any run can read."""
+    from drskel.eval.metrics import chamfer
+
+    floors = {}
+    for pair in PAIRS_3D:
+        for i, g in enumerate(pairs(None)[pair]):
+            values = g.values(grid_points(3, resolution))[0].reshape((resolution,) * 3)
+            floors[g.name] = chamfer(mesh_samples(values, CHAMFER_SAMPLES_3D, seed=2 * i),
+                                     exact_surface_samples(g, resolution, seed=2 * i + 1)) / 2.0
+    return floors
+
+
 def inside_grid(values, dim, resolution):
     return values(grid_points(dim, resolution)) < 0
 
@@ -134,14 +175,12 @@ def evaluate(run: Path, g0, g1, pair: str, method: str) -> dict:
         metrics[f"iou_t{i}"] = float(np.count_nonzero(f_in & g_in) / max(np.count_nonzero(f_in | g_in), 1))
         if dim == 2:
             contour = np.concatenate(contours_2d(grid_values(morph, float(i), res)) or [np.zeros((1, 2))])
+            exact_surface = surface_points(g, 4000, seed=5 + i)
+            pick = np.random.default_rng(i).permutation(len(contour))[:8000]
+            metrics[f"chamfer_t{i}"] = chamfer(contour[pick], exact_surface) / 2.0
         else:
-            from skimage.measure import marching_cubes
-
-            values = grid_values(morph, float(i), res)
-            contour = -1.0 + (marching_cubes(values, 0.0)[0] + 0.5) * 2.0 / res
-        exact_surface = surface_points(g, 4000, seed=5 + i)
-        pick = np.random.default_rng(i).permutation(len(contour))[:8000]
-        metrics[f"chamfer_t{i}"] = chamfer(contour[pick], exact_surface) / 2.0
+            found = mesh_samples(grid_values(morph, float(i), res), CHAMFER_SAMPLES_3D, seed=2 * i)
+            metrics[f"chamfer_t{i}"] = chamfer(found, exact_surface_samples(g, res, seed=2 * i + 1)) / 2.0
     if pair in ("translation", "sphere_translation"):
         from drskel.fields.analytic import Sphere
         from drskel.morph.shapes import AnalyticTarget
@@ -201,7 +240,13 @@ def main(argv=None) -> int:
     parser.add_argument("--step-ratio", type=Path, default=None, metavar="PYTHON",
                         help="also time our training step against scripts/torch_morph_step.py run by this Python "
                         "(a side environment with PyTorch), alternating, and write step_ratio.json")
+    parser.add_argument("--chamfer-floor", action="store_true",
+                        help="print the 3D Chamfer measure of each exact shape against itself, and train nothing")
     args = parser.parse_args(argv)
+    if args.chamfer_floor:
+        for name, value in chamfer_floor().items():
+            print(f"{name:14s} chamfer floor {100 * value:.3f} % of the box side", flush=True)
+        return 0
 
     from drskel.morph.api import morph
     from drskel.morph.config import MorphConfig

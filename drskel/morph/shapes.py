@@ -464,16 +464,22 @@ def centroid(target, resolution: int) -> np.ndarray:
     return points[inside].mean(axis=0)
 
 
+def projected(target, points: np.ndarray, steps: int = 6) -> np.ndarray:
+    """``points`` moved onto {g = 0} by Newton steps x <- x - g grad g / |grad g|^2 (one step for an exact distance
+    near its surface)."""
+    for _ in range(steps):
+        u, grad = target.values(points)
+        points = points - (u / np.maximum(np.sum(grad * grad, axis=1), _TINY))[:, None] * grad
+    return points
+
+
 def surface_points(target, count: int, seed: int = 0, band: float = 1e-3) -> np.ndarray:
-    """``count`` points on {g = 0}: box points Newton-projected (x <- x - g grad g), kept where |g| < band."""
+    """``count`` points on {g = 0}: box points Newton-projected (:func:`projected`), kept where |g| < band."""
     rng = np.random.default_rng(seed)
     found = []
     total = 0
     for _ in range(50):
-        p = rng.uniform(-1.0, 1.0, (4 * count, target.dim))
-        for _ in range(6):
-            u, grad = target.values(p)
-            p = p - (u / np.maximum(np.sum(grad * grad, axis=1), _TINY))[:, None] * grad
+        p = projected(target, rng.uniform(-1.0, 1.0, (4 * count, target.dim)))
         u, _ = target.values(p)
         keep = p[(np.abs(u) < band) & np.all(np.abs(p) <= 1.0, axis=1)]
         found.append(keep)
