@@ -1,6 +1,8 @@
 """Shared fixtures: the Dr.Jit backend under test and the data folder the table scripts read."""
 
+import importlib.util
 import shutil
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -11,6 +13,7 @@ from drskel.runtime import backend
 
 #: Small inputs shipped with the tests (see tests/data/README.md).
 TEST_DATA = Path(__file__).resolve().parent / "data"
+SCRIPTS = Path(__file__).resolve().parents[1] / "scripts"
 
 
 def pytest_addoption(parser):
@@ -40,3 +43,20 @@ def data_dir(tmp_path_factory):
     save_point_cloud(folder / "torus" / "dtore_noise0.01.xyz",
                      PointCloud(torus.points + noise * torus.normals, torus.normals, "noisy torus"))
     return folder
+
+
+@pytest.fixture(scope="session")
+def load_script():
+    """``load_script("bench_morph")``: scripts/bench_morph.py imported once as a module (the scripts are not a
+    package). It is registered in sys.modules under a private name: dataclasses look their module up there."""
+
+    def load(name: str):
+        key = f"_drskel_scripts_{name}"
+        if key not in sys.modules:
+            spec = importlib.util.spec_from_file_location(key, SCRIPTS / f"{name}.py")
+            module = importlib.util.module_from_spec(spec)
+            sys.modules[key] = module
+            spec.loader.exec_module(module)
+        return sys.modules[key]
+
+    return load

@@ -1,20 +1,12 @@
 """scripts/bench_morph.py's 3D Chamfer measure (its runs train morphs: run it by hand, see its docstring)."""
 
-import importlib.util
-from pathlib import Path
-
 import numpy as np
 import pytest
 
-SCRIPT = Path(__file__).resolve().parents[1] / "scripts" / "bench_morph.py"
-
 
 @pytest.fixture(scope="module")
-def bench_morph():
-    spec = importlib.util.spec_from_file_location("bench_morph", SCRIPT)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+def bench_morph(load_script):
+    return load_script("bench_morph")
 
 
 def test_exact_surface_samples_are_on_the_surface_and_area_uniform(bench_morph):

@@ -1,20 +1,12 @@
 """scripts/bench_scale.py's measuring parts (its sweeps fit fields: run it by hand, see its docstring)."""
 
-import importlib.util
-from pathlib import Path
-
 import numpy as np
 import pytest
 
-SCRIPT = Path(__file__).resolve().parents[1] / "scripts" / "bench_scale.py"
-
 
 @pytest.fixture(scope="module")
-def bench_scale():
-    spec = importlib.util.spec_from_file_location("bench_scale", SCRIPT)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+def bench_scale(load_script):
+    return load_script("bench_scale")
 
 
 def test_exponents_are_the_log_log_slopes(bench_scale):

@@ -1,24 +1,18 @@
 """docs/benchmarks.md: the table scripts rewrite only its generated part; the hand-written part stays."""
 
-import importlib.util
-import sys
 from pathlib import Path
+
+import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def load_tables():
-    name = "_drskel_scripts_tables"
-    if name not in sys.modules:
-        spec = importlib.util.spec_from_file_location(name, ROOT / "scripts" / "tables.py")
-        module = importlib.util.module_from_spec(spec)
-        sys.modules[name] = module  # dataclasses look their module up there
-        spec.loader.exec_module(module)
-    return sys.modules[name]
+@pytest.fixture(scope="module")
+def tables(load_script):
+    return load_script("tables")
 
 
-def test_splicing_keeps_the_hand_written_text():
-    tables = load_tables()
+def test_splicing_keeps_the_hand_written_text(tables):
     document = tables.splice_generated("# Hand-written\n\nmeasured by hand\n", "## Generated\n\nold table\n")
     assert document.startswith("# Hand-written\n\nmeasured by hand\n\n" + tables.GENERATED_BEGIN)
     document += "\n## After\n\nalso by hand\n"
@@ -28,9 +22,8 @@ def test_splicing_keeps_the_hand_written_text():
     assert tables.splice_generated(again, "## Generated\n\nnew table\n") == again
 
 
-def test_the_generated_part_of_benchmarks_md_is_what_the_generator_writes(tmp_path, monkeypatch):
+def test_the_generated_part_of_benchmarks_md_is_what_the_generator_writes(tables, tmp_path, monkeypatch):
     """A rerun of publish() on the stored sections changes nothing in docs/benchmarks.md (text included)."""
-    tables = load_tables()
     docs = tmp_path / "docs"
     (docs / "benchmarks").mkdir(parents=True)
     for name in tables.SECTIONS:
