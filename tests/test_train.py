@@ -104,28 +104,46 @@ def test_relu_and_softplus_fits_run(torus):
 # the move changed no bit. "blas" was recorded when the core's GEMMs moved to numpy's BLAS (drskel.nn.gemm), a
 # deliberate change of rounding (the FD tests and the PyTorch gradient cross-check stay green). "auto" runs this
 # fit's 1024-point products on dr.matmul (below drskel.nn.gemm.BLAS_FROM): the "drjit" digests.
-# The digests depend on the CPU (Dr.Jit compiles its kernels for the host's vector width; OpenBLAS picks its
-# kernels by CPU model), so they are kept per CPU: the first set from an AVX-512 x86-64 machine, the second from
-# the AMD EPYC (family 25, model 1, AVX2) the CI runs on; elsewhere the test skips rather than compare another
-# machine's rounding.
+# The digests depend on the machine: Dr.Jit compiles its kernels for the host's vector width, so they are kept
+# per CPU (the first set from an AVX-512 x86-64 machine, the second from an AMD EPYC family 25 model 1, AVX2);
+# the "blas" ones also depend on the kernels OpenBLAS runs, which it picks by CPU model unless OPENBLAS_CORETYPE
+# says otherwise (these machines' environment may set it to Haswell), so they are kept per CPU and OpenBLAS core.
+# Elsewhere the test skips rather than compare another machine's rounding.
 RECORDED_WEIGHTS = {
     "avx512": {
         ("drjit", "sine"): "9c0103bd3326cc6fc96d5b594197f980374250d67dd9bb9218e91246c0e218c2",
         ("drjit", "relu"): "85339ff1edb1de6119cbf619f911e233ebc3fef7ee5cce50467e15988d2a1974",
         ("drjit", "softplus"): "92163fe9ec57602f160440d95858354ffef8332ab98bf8e9b31bd15399caed17",
-        ("blas", "sine"): "9c2f34838d1875766a0070a335158bfdf599764dbb83ab437064f351c60cbea2",
-        ("blas", "relu"): "58f99599b5c8cb76e841b86311a2b8fb4a8a8fef8c6d17091ecf3d88c9dddac2",
-        ("blas", "softplus"): "0b2776adec8d5e4692be11c985d1a998519bde6b922a1f442336c94173cd43f2",
     },
     "AuthenticAMD family 25 model 1": {
         ("drjit", "sine"): "5b2cfbf7cdd401486e441e797e8abdf49008844126c122df98a217a97e4429f9",
         ("drjit", "relu"): "f5b9baa280669e1ad718d4e55072f60586484715aba4b15472cc53dc67b915ef",
         ("drjit", "softplus"): "09c083743d5aa543e860af963d7a04ca91f4315119dc0e45f33b41e75cc32249",
+    },
+    ("avx512", "SkylakeX"): {  # recorded on an Intel Xeon; the same bits on an AMD EPYC family 26 model 2
+        ("blas", "sine"): "9c2f34838d1875766a0070a335158bfdf599764dbb83ab437064f351c60cbea2",
+        ("blas", "relu"): "58f99599b5c8cb76e841b86311a2b8fb4a8a8fef8c6d17091ecf3d88c9dddac2",
+        ("blas", "softplus"): "0b2776adec8d5e4692be11c985d1a998519bde6b922a1f442336c94173cd43f2",
+    },
+    ("avx512", "Haswell"): {  # AMD EPYC family 26 model 2 with OPENBLAS_CORETYPE=Haswell
+        ("blas", "sine"): "10658d61860b4ec1575144d8b84089c0c94451c86e819253b9c05b47432c62e5",
+        ("blas", "relu"): "0251862aa843a42215920f9b656de0e1a043017b5219134639fea963e42e0f70",
+        ("blas", "softplus"): "b729cf12221051c63a59da3f1eca27a7d91528c68a0d26c4077107b159766bec",
+    },
+    ("AuthenticAMD family 25 model 1", "Haswell"): {  # recorded in the CI's environment there
         ("blas", "sine"): "f0b598cb23319d7579f24f8eb3625358bd2b0daa9a727a840410b47374ced422",
         ("blas", "relu"): "84179854f74b38b28e4e829180cd4eee537289374009988075ff61781761545a",
         ("blas", "softplus"): "22f45c2efee9d112dd112dc1ad32797e0ed225b817e1029bab946f841a44e3ff",
     },
 }
+
+
+def _openblas_core() -> str:
+    """The kernels numpy's OpenBLAS runs ("Haswell", "SkylakeX", ...), as it reports them."""
+    from threadpoolctl import threadpool_info
+
+    cores = [info.get("architecture") for info in threadpool_info() if info.get("internal_api") == "openblas"]
+    return cores[0] if cores else "no OpenBLAS"
 
 
 def _cpu_key() -> str:
@@ -147,9 +165,11 @@ def test_weights_are_bit_identical_to_the_recorded_digest(torus, gemm, activatio
 
     from drskel.runtime import backend
 
-    recorded = RECORDED_WEIGHTS.get(_cpu_key())
+    machine = (_cpu_key(), _openblas_core()) if gemm == "blas" else _cpu_key()
+    recorded = RECORDED_WEIGHTS.get(machine)
     if active_backend.name != "llvm" or recorded is None:
-        pytest.skip(f"digests are recorded for the LLVM backend of {', '.join(RECORDED_WEIGHTS)}, not {_cpu_key()}")
+        known = "; ".join(str(key) for key in RECORDED_WEIGHTS)
+        pytest.skip(f"digests are recorded for the LLVM backend of {known}, not {machine}")
     cloud, norm = torus
     extra = dict(activation="relu", tv=False) if activation == "relu" else dict(activation=activation)
     config = FitConfig(steps=20, batch_surface=1024, batch_box=1024, learning_points=256, **extra)
