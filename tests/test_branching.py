@@ -7,12 +7,15 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from scipy.spatial import cKDTree
 
 from drskel.config import SkeletonConfig
 from drskel.eval import metrics
 from drskel.fields import analytic as sdf
 from drskel.io.ply import read_ply
 from drskel.skeleton.cleanup import (
+    _axis_gap,
+    _leaves_axis,
     center_junctions,
     extend_ends,
     extend_sheets,
@@ -284,6 +287,37 @@ def test_sheet_collar_keeps_the_betti_numbers_where_part_of_it_is_left_out():
         grown, _ = extend_sheets(sheet, flat, np.full(len(flat), 0.1), samples, normals, delta, 0.75)
         assert metrics.betti_numbers(len(grown.vertices), grown.edges, grown.triangles) == (1, 0), delta
 
+def corner_cap_mesh(tube=False):
+    """The square sheet with a ball beyond its border tied to the border side 19-24 by a triangle, and samples
+    whose round cap there (normals in the plane) makes that triangle no flatter than a tube's; ``tube``: a tube
+    leaves that ball."""
+    sheet = square_sheet()
+    vertices = np.vstack([sheet.vertices, [[0.55, 0.3, 0.0]]] + ([[[0.9, 0.3, 0.0]]] if tube else []))
+    edges = np.vstack([sheet.edges, [[19, 25], [24, 25]]] + ([[[25, 26]]] if tube else []))
+    mesh = SkeletalMesh(vertices, np.full(len(vertices), 0.1), edges, np.vstack([sheet.triangles, [[19, 24, 25]]]))
+    faces, face_normals = slab_faces()
+    inside = np.abs(faces[:, :2]).max(axis=1) <= 0.45
+    d = np.random.default_rng(0).normal(size=(3000, 3)) * [1.0, 1.0, 0.3]
+    d = d[d[:, 0] > 0] / np.linalg.norm(d[d[:, 0] > 0], axis=1, keepdims=True)
+    return mesh, np.vstack([faces[inside], vertices[25] + 0.1 * d]), np.vstack([face_normals[inside], d])
+
+
+def test_a_sheets_corner_ball_tied_to_the_sheet_alone_stays_in_it():
+    mesh, samples, normals = corner_cap_mesh()
+    assert triangle_flatness(mesh, samples, normals, 0.05)[-1] < 0.55  # a tube's flatness
+    collapsed, removed = collapse_tubes(mesh, samples, normals, 0.05)
+    assert removed == 0 and len(collapsed.triangles) == len(mesh.triangles)
+    assert metrics.betti_numbers(len(collapsed.vertices), collapsed.edges, collapsed.triangles) == (1, 0)
+    # Its ball moves on to the candidates beyond it, though the triangle is no flatter there.
+    grid = np.linspace(-0.5, 0.7, 49)
+    flat = np.array([[x, y, 0.0] for x in grid for y in grid if x <= 0.5 or abs(y - 0.3) < 0.1])
+    grown, _ = extend_sheets(collapsed, flat, np.full(len(flat), 0.1), samples, normals, 0.05, 0.75)
+    assert grown.vertices[25, 0] > 0.55 + 0.0125
+    # A ball that a tube leaves is no corner: its triangle collapses.
+    mesh, samples, normals = corner_cap_mesh(tube=True)
+    assert collapse_tubes(mesh, samples, normals, 0.05)[1] == 1
+
+
 def test_sheet_corner_with_a_tube_is_the_tubes_end():
     sheet = square_sheet()
     tube = np.array([[0.7, 0.7, 0.0]])
@@ -297,22 +331,36 @@ def test_sheet_corner_with_a_tube_is_the_tubes_end():
     assert not np.any(np.all(np.isclose(grown.vertices[26:], [0.5, 0.5, 0.0]), axis=1))
 
 def test_junction_moves_to_where_the_branches_meet():
-    # A T (junction at the origin) whose cover put the junction ball 0.06 down the stem.
-    arms = [np.linspace([0.0, 0, 0], [0.6, 0, 0], 4)[1:], np.linspace([0.0, 0, 0], [-0.6, 0, 0], 4)[1:],
-            np.linspace([0.0, 0, 0], [0, -0.6, 0], 4)[1:]]
+    # A T (junction at the origin) whose cover put the junction ball 0.06 down the stem; candidates on the axes.
+    directions = ([1.0, 0, 0], [-1.0, 0, 0], [0, -1.0, 0])
+    arms = [np.linspace([0.0, 0, 0], np.multiply(d, 0.6), 4)[1:] for d in directions]
     vertices = np.vstack([[[0.0, -0.06, 0.0]]] + arms)
     edges = [(0, 1), (1, 2), (2, 3), (0, 4), (4, 5), (5, 6), (0, 7), (7, 8), (8, 9)]
     mesh = SkeletalMesh(vertices, np.full(10, 0.12), np.array(edges), np.zeros((0, 3), int))
-    candidates = np.array([[0.0, 0.0, 0.0], [0.0, -0.06, 0.0]])
-    moved, count = center_junctions(mesh, candidates, np.array([0.15, 0.12]))
+    axes = np.vstack([np.linspace(0.02, 0.6, 30)[:, None] * d for d in directions])
+    candidates = np.vstack([[[0.0, 0.0, 0.0], [0.0, -0.06, 0.0]], axes])
+    radii = np.r_[0.15, np.full(len(candidates) - 1, 0.12)]
+    moved, count = center_junctions(mesh, candidates, radii)
     assert count == 1
     np.testing.assert_allclose(moved.vertices[0], 0.0, atol=1e-9)
     assert moved.radii[0] == 0.15 and np.array_equal(moved.edges, mesh.edges)
     np.testing.assert_array_equal(moved.vertices[1:], vertices[1:])
     # A meeting point outside the junction's ball (a 0.01 ball): left as it was.
     small = SkeletalMesh(vertices, np.full(10, 0.01), np.array(edges), np.zeros((0, 3), int))
-    assert center_junctions(small, candidates, np.array([0.15, 0.12]))[1] == 0
+    assert center_junctions(small, candidates, radii)[1] == 0
 
+
+def test_an_edge_leaves_the_axis_where_it_leaves_the_candidates():
+    # Candidates along an L (the x and y axes); an edge along a leg follows them, one across the corner does not.
+    legs = np.linspace(0.0, 1.0, 101)[:, None]
+    tree = cKDTree(np.vstack([legs * [1.0, 0, 0], legs * [0, 1.0, 0]]))
+    vertices = np.array([[0.0, 0, 0], [0.8, 0, 0], [0.0, 0.3, 0], [0.3, 0, 0]])
+    edges = np.array([[0, 1], [2, 3]])
+    gap = _axis_gap(vertices, np.full(4, 0.2), edges, tree)
+    np.testing.assert_allclose(gap, [0.0, 0.15 / 0.2], atol=1e-12)  # (0.15, 0.15): 0.15 from a leg
+    assert not _leaves_axis(np.zeros(1), gap[:1]) and _leaves_axis(np.zeros(1), gap[1:])
+    # An edge as far off the axis as before the move stays (a junction of many arms sits off its candidates).
+    assert not _leaves_axis(gap[1:], gap[1:])
 
 
 def test_junction_centre_follows_the_candidates_not_the_cover_vertices():

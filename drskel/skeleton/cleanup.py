@@ -162,7 +162,10 @@ def extend_sheets(mesh: SkeletalMesh, points, radii, samples, normals, delta: fl
     (:func:`drskel.skeleton.curves.collapse_tubes` at ``flatness``: a sheet grows only through
     :func:`~drskel.skeleton.curves.growth_flatness`) is not added -- at a round corner it would leave a spur --
     nor the new vertices left in none; such a vertex ``v`` (a sheet's corner, mostly) is moved to ``v'``
-    instead, where the triangles it is in stay sheets.
+    instead, where the triangles it is in stay sheets (a corner triangle that was less flat than a sheet's
+    beside flat ones, kept for its ties by ``collapse_tubes``, is exempt). A collar, or a move, whose edges
+    leave the medial axis (:func:`_axis_gap`: farther than :data:`MEDIAL_GAP` radii from every candidate,
+    or than before the move; a collar across a tube's root) is not made.
 
     Parameters
     ----------
@@ -259,6 +262,7 @@ def extend_sheets(mesh: SkeletalMesh, points, radii, samples, normals, delta: fl
     # close a loop round the missing first one.
     failed = np.zeros(len(border_sides), dtype=bool)
     failed[unit[triangle_flatness(grown, samples, normals, delta) < threshold]] = True
+    failed[unit[(_axis_gap(grown.vertices, grown.radii, triangle_sides(collar), tree) > MEDIAL_GAP).reshape(-1, 3).any(axis=1)]] = True
     collar = collar[~failed[unit]]
     used = np.unique(collar[collar >= n])
     # A border vertex whose collar was all dropped (a sheet's round corner) moves to its candidate instead,
@@ -272,7 +276,16 @@ def extend_sheets(mesh: SkeletalMesh, points, radii, samples, normals, delta: fl
         for v in corners:
             trial[0][v], trial[1][v] = grown.vertices[moved[v]], grown.radii[moved[v]]
         flat = triangle_flatness(SkeletalMesh(trial[0], trial[1], mesh.edges, mesh.triangles), samples, normals, delta)
-        corners = [v for v, rows in zip(corners, incident) if (flat[rows] >= threshold).all()]
+        # A sheet's corner triangle (kept for its ties by :func:`drskel.skeleton.curves.collapse_tubes`: beside
+        # flat ones, no flatter than a tube's itself, its ball on the corner's round cap) is exempt from the test.
+        before = triangle_flatness(mesh, samples, normals, delta) >= threshold
+        side_ids = np.unique(np.sort(triangle_sides(mesh.triangles), axis=1), axis=0, return_inverse=True)[1]
+        side_ids = side_ids.reshape(-1, 3)
+        beside_flat = np.isin(side_ids, side_ids[before]).any(axis=1)
+        corner_triangle = ~before & beside_flat
+        gap_before, gap_after = (_axis_gap(*state, mesh.edges, tree) for state in ((vertices, radii_kept), trial))
+        corners = [v for v, rows in zip(corners, incident) if (corner_triangle[rows] | (flat[rows] >= threshold)).all()
+                   and not _leaves_axis(*(gap[(mesh.edges == v).any(axis=1)] for gap in (gap_before, gap_after)))]
         for v in corners:
             vertices[v], radii_kept[v] = trial[0][v], trial[1][v]
     if len(used) == 0 and not corners:
@@ -284,6 +297,31 @@ def extend_sheets(mesh: SkeletalMesh, points, radii, samples, normals, delta: fl
                         radii=np.concatenate([radii_kept, grown.radii[used]]),
                         edges=unique_edges(np.vstack([mesh.edges, triangle_sides(collar)])),
                         triangles=np.vstack([mesh.triangles, collar])), len(used) + len(corners)
+
+
+#: An edge that a clean-up step adds or moves must follow the medial axis: every point of it within this fraction
+#: of its smaller ball's radius of a candidate (or no farther than it was before the move). The benchmark's
+#: skeleton edges keep within 0.13-0.26 of a radius on the slabs (slab24, slab29 clean: median 0.13-0.16), up
+#: to 0.47 from a six-arm junction (X15 clean). Off the axis: a sheet's corner moved along its border cut
+#: across a tube's root 0.54 radii off (slab24 clean: 0.0168 of the diagonal from the truth), and a ring's
+#: junction moved 1.45 radii along its connector tied the ring's balls across its inner corner (loops29 noise).
+MEDIAL_GAP = 0.4
+
+
+def _axis_gap(vertices: np.ndarray, radii: np.ndarray, edges: np.ndarray, tree) -> np.ndarray:
+    """Per edge, the largest distance of its points to the nearest candidate (``tree``, a ``cKDTree`` of them), in
+    units of its smaller ball's radius."""
+    if len(edges) == 0:
+        return np.zeros(0)
+    steps = np.linspace(0.0, 1.0, 11)[:, None, None]
+    along = vertices[edges[:, 0]][None] * (1 - steps) + vertices[edges[:, 1]][None] * steps
+    gap = tree.query(along.reshape(-1, vertices.shape[1]))[0].reshape(len(steps), -1).max(axis=0)
+    return gap / np.minimum(radii[edges[:, 0]], radii[edges[:, 1]])
+
+
+def _leaves_axis(before: np.ndarray, after: np.ndarray) -> bool:
+    """Whether edges whose :func:`_axis_gap` was ``before`` leave the medial axis when it becomes ``after``."""
+    return bool(np.any(after > np.maximum(MEDIAL_GAP, before)))
 
 
 #: Vertices of each branch, after the junction, through which its axis line is fitted.
@@ -448,7 +486,8 @@ def center_junctions(mesh: SkeletalMesh, points, radii) -> tuple[SkeletalMesh, i
     branch's first ``BRANCH_LINE_VERTICES`` vertices own, in a shell around the junction: :data:`LINE_WINDOWS`),
     and the point nearest all the lines (least squares) becomes its centre when it lies within
     :data:`MOVE_MAX` radii of it, the lines pass within ``MEET`` times its radius of it (RMS) and a candidate
-    lies within :data:`ON_AXIS` radii of it (on the medial axis); its radius becomes that of the candidate
+    lies within :data:`ON_AXIS` radii of it (on the medial axis) and the junction's edges, moved, still follow
+    the medial axis (:func:`_leaves_axis`); its radius becomes that of the candidate
     nearest the new centre.
 
     A junction of four or more arms is often covered by several junction balls joined by edges, each taking
@@ -576,10 +615,15 @@ def _centre_junctions(mesh: SkeletalMesh, points: np.ndarray, radii: np.ndarray)
     for vertex in np.flatnonzero(is_junction).tolist():
         chains = [_branch_chain(neighbours, vertex, first) for first in neighbours[vertex]]
         found = _junction_point(mesh, vertex, chains, points, owner, tree)
-        if found is not None:
-            vertices[vertex], nearest = found
-            radii_out[vertex] = radii[nearest]
-            moved.add(vertex)
+        if found is None:
+            continue
+        trial_vertices, trial_radii = vertices.copy(), radii_out.copy()
+        trial_vertices[vertex], trial_radii[vertex] = found[0], radii[found[1]]
+        ties = np.array([(vertex, other) for other in neighbours[vertex]], dtype=np.int64)
+        if _leaves_axis(_axis_gap(vertices, radii_out, ties, tree), _axis_gap(trial_vertices, trial_radii, ties, tree)):
+            continue
+        vertices[vertex], radii_out[vertex] = found[0], radii[found[1]]
+        moved.add(vertex)
     if not moved:
         return mesh, moved
     return SkeletalMesh(vertices=vertices, radii=radii_out, edges=mesh.edges, triangles=mesh.triangles), moved

@@ -165,11 +165,12 @@ def collapse_tubes(mesh: SkeletalMesh, samples, normals, delta: float,
     """The mesh with its tube triangles collapsed into chains of edges; sheet triangles kept.
 
     A triangle is a sheet where :func:`triangle_flatness` reaches ``flatness``, or :data:`SHEET_GROWTH` beside
-    a sheet (the rim of a slab), in a sheet that spans :data:`SHEET_MIN_SPAN` radii; else a tube triangle: it is
-    removed and, longest first, its longest side with it while its two other sides are still there (so the
-    balls stay connected as they were). Cycles then left inside the shape (centroid inside one of their
-    balls: two slivers sharing their longest side leave a quadrilateral) lose their longest edge that is no
-    sheet's side. The vertices stay as they are.
+    a sheet (the rim of a slab), in a sheet that spans :data:`SHEET_MIN_SPAN` radii, or a sheet's corner (a
+    triangle on a sheet's side whose third ball ties to the sheet alone: :func:`_sheet_corners`); else a tube
+    triangle: it is removed and, longest first, its longest side with it while its two other sides are still
+    there (so the balls stay connected as they were). Cycles then left inside the shape (centroid inside one
+    of their balls: two slivers sharing their longest side leave a quadrilateral) lose their longest edge that
+    is no sheet's side. The vertices stay as they are.
 
     Returns
     -------
@@ -183,6 +184,7 @@ def collapse_tubes(mesh: SkeletalMesh, samples, normals, delta: float,
     flat = triangle_flatness(mesh, samples, normals, delta)
     sheet = _grown_sheets(mesh.triangles, flat >= flatness, flat >= growth_flatness(flatness))
     sheet[sheet] = _wide_sheets(mesh, mesh.triangles[sheet])
+    sheet |= _sheet_corners(mesh, sheet)
     kept, tubes = mesh.triangles[sheet], mesh.triangles[~sheet]
     edges = _unique_edges(np.vstack([mesh.edges, _sides(mesh.triangles)]))
     present = set(map(tuple, edges.tolist()))
@@ -198,6 +200,34 @@ def collapse_tubes(mesh: SkeletalMesh, samples, normals, delta: float,
     edges = np.array(sorted(present), dtype=np.int64).reshape(-1, 2)
     edges = _break_small_cycles(mesh.vertices, mesh.radii, edges, protected)
     return SkeletalMesh(mesh.vertices, mesh.radii, edges, kept), int(len(tubes))
+
+
+def _sheet_corners(mesh: SkeletalMesh, sheet: np.ndarray) -> np.ndarray:
+    """Per triangle, whether it closes a sheet's corner: not a sheet itself, one side a sheet's side, its other
+    vertices tied to sheet vertices only.
+
+    At a slab's free corner the cover's last ball also covers the round cap, so its triangles with the sheet
+    fail the flatness test; collapsed, they left a ball hanging from the sheet by two edges round no hole (a
+    false loop and branch: slab24 clean, held-out seed 24, 2.33 % of the diagonal, counts 3/3 against 2/2).
+    A ball that ties to nothing but the sheet is the sheet's end, as a tube's last ball is the tube's.
+    """
+    corner = np.zeros(len(mesh.triangles), dtype=bool)
+    if not sheet.any() or sheet.all():
+        return corner
+    on_sheet = np.zeros(len(mesh.vertices), dtype=bool)
+    on_sheet[mesh.triangles[sheet]] = True
+    edges = _unique_edges(np.vstack([mesh.edges, _sides(mesh.triangles)]))
+    off_sheet_ties = np.zeros(len(mesh.vertices), dtype=np.int64)  # per vertex: neighbours not on a sheet
+    for a, b in ((edges[:, 0], edges[:, 1]), (edges[:, 1], edges[:, 0])):
+        np.add.at(off_sheet_ties, a, ~on_sheet[b])
+    tip = ~on_sheet & (off_sheet_ties == 0)
+    sheet_sides = set(map(tuple, _sides(mesh.triangles[sheet]).tolist()))
+    for k in np.flatnonzero(~sheet).tolist():
+        triangle = mesh.triangles[k]
+        sides = map(tuple, _sides(triangle[None]).tolist())
+        corner[k] = (tip[triangle].sum() == 1 and on_sheet[triangle].sum() == 2
+                     and any(side in sheet_sides for side in sides))
+    return corner
 
 
 def _wide_sheets(mesh: SkeletalMesh, triangles: np.ndarray) -> np.ndarray:
