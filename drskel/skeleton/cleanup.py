@@ -279,8 +279,7 @@ def extend_sheets(mesh: SkeletalMesh, points, radii, samples, normals, delta: fl
         # A sheet's corner triangle (kept for its ties by :func:`drskel.skeleton.curves.collapse_tubes`: beside
         # flat ones, no flatter than a tube's itself, its ball on the corner's round cap) is exempt from the test.
         before = triangle_flatness(mesh, samples, normals, delta) >= threshold
-        side_ids = np.unique(np.sort(triangle_sides(mesh.triangles), axis=1), axis=0, return_inverse=True)[1]
-        side_ids = side_ids.reshape(-1, 3)
+        side_ids = inverse.reshape(-1, 3)  # each triangle's sides, numbered as above
         beside_flat = np.isin(side_ids, side_ids[before]).any(axis=1)
         corner_triangle = ~before & beside_flat
         gap_before, gap_after = (_axis_gap(*state, mesh.edges, tree) for state in ((vertices, radii_kept), trial))

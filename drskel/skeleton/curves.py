@@ -184,9 +184,9 @@ def collapse_tubes(mesh: SkeletalMesh, samples, normals, delta: float,
     flat = triangle_flatness(mesh, samples, normals, delta)
     sheet = _grown_sheets(mesh.triangles, flat >= flatness, flat >= growth_flatness(flatness))
     sheet[sheet] = _wide_sheets(mesh, mesh.triangles[sheet])
-    sheet |= _sheet_corners(mesh, sheet)
-    kept, tubes = mesh.triangles[sheet], mesh.triangles[~sheet]
     edges = _unique_edges(np.vstack([mesh.edges, _sides(mesh.triangles)]))
+    sheet |= _sheet_corners(mesh, edges, sheet)
+    kept, tubes = mesh.triangles[sheet], mesh.triangles[~sheet]
     present = set(map(tuple, edges.tolist()))
     protected = set(map(tuple, _sides(kept).tolist()))
     sides = _sides(tubes).reshape(-1, 3, 2)
@@ -202,9 +202,9 @@ def collapse_tubes(mesh: SkeletalMesh, samples, normals, delta: float,
     return SkeletalMesh(mesh.vertices, mesh.radii, edges, kept), int(len(tubes))
 
 
-def _sheet_corners(mesh: SkeletalMesh, sheet: np.ndarray) -> np.ndarray:
+def _sheet_corners(mesh: SkeletalMesh, edges: np.ndarray, sheet: np.ndarray) -> np.ndarray:
     """Per triangle, whether it closes a sheet's corner: not a sheet itself, one side a sheet's side, its other
-    vertices tied to sheet vertices only.
+    vertices tied (by ``edges``, the mesh's edges and triangle sides) to sheet vertices only.
 
     At a slab's free corner the cover's last ball also covers the round cap, so its triangles with the sheet
     fail the flatness test; collapsed, they left a ball hanging from the sheet by two edges round no hole (a
@@ -216,7 +216,6 @@ def _sheet_corners(mesh: SkeletalMesh, sheet: np.ndarray) -> np.ndarray:
         return corner
     on_sheet = np.zeros(len(mesh.vertices), dtype=bool)
     on_sheet[mesh.triangles[sheet]] = True
-    edges = _unique_edges(np.vstack([mesh.edges, _sides(mesh.triangles)]))
     off_sheet_ties = np.zeros(len(mesh.vertices), dtype=np.int64)  # per vertex: neighbours not on a sheet
     for a, b in ((edges[:, 0], edges[:, 1]), (edges[:, 1], edges[:, 0])):
         np.add.at(off_sheet_ties, a, ~on_sheet[b])
