@@ -161,6 +161,11 @@ class SkeletonConfig:
         "move each junction ball (degree >= 3) to where the axes of its branches meet (least squares, within "
         "its ball), not where the minimal cover left it",
     )
+    refine_edges: bool = option(
+        False,
+        "split each edge of the skeleton's curves that strays from the medial axis at the candidate nearest its "
+        "farthest point, so that a curved tube's skeleton follows its axis instead of cutting its bends",
+    )
     support_distance: float = option(
         0.0,
         "skip the pieces of the zero level set that no input point is this close to (unit-box lengths): ghost "
@@ -205,9 +210,9 @@ SKELETON_PRESETS: dict[str, dict] = {
     "glyph": dict(samples=2000, delta_fraction=0.015, closing=0.03, connect=True, prune_angle=150.0,
                   support_distance=0.05),
     # fast plus the 3D clean-up of branching shapes: tube triangles collapsed, junctions centred and merged, tube
-    # ends and sheet borders extended (why: docs/branching_notes.md)
+    # ends and sheet borders extended, curve edges split onto the axis (why: docs/branching_notes.md)
     "branching": dict(medial_angle=150.0, collapse_tubes=0.75, center_junctions=True, extend_ends=True,
-                      extend_sheets=True),
+                      extend_sheets=True, refine_edges=True),
 }
 
 

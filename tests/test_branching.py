@@ -14,12 +14,16 @@ from drskel.eval import metrics
 from drskel.fields import analytic as sdf
 from drskel.io.ply import read_ply
 from drskel.skeleton.cleanup import (
+    REFINE_GAP,
     _axis_gap,
+    _axis_gap_where,
     _leaves_axis,
+    _rewire_junction_edges,
     center_junctions,
     extend_ends,
     extend_sheets,
     prune_ligatures,
+    refine_edges,
 )
 from drskel.skeleton.curves import (
     collapse_tubes,
@@ -363,6 +367,81 @@ def test_an_edge_leaves_the_axis_where_it_leaves_the_candidates():
     assert not _leaves_axis(gap[1:], gap[1:])
 
 
+def test_axis_gap_names_the_edges_farthest_point():
+    tree = cKDTree(np.linspace(0.0, 1.0, 101)[:, None] * [1.0, 0, 0])
+    vertices = np.array([[0.0, 0, 0], [1.0, 0, 0], [0.5, 0.2, 0]])
+    gap, worst = _axis_gap_where(vertices, np.full(3, 0.1), np.array([[0, 1], [0, 2], [2, 1]]), tree)
+    np.testing.assert_allclose(gap, [0.0, 2.0, 2.0], atol=1e-12)  # the bend's tip, 0.2 off, at radius 0.1
+    np.testing.assert_allclose(worst[1:], [[0.5, 0.2, 0], [0.5, 0.2, 0]], atol=1e-12)
+
+
+def ring_candidates(radius=0.3, count=720):
+    angle = np.linspace(0.0, 2 * np.pi, count, endpoint=False)
+    return radius * np.column_stack([np.cos(angle), np.sin(angle), np.zeros(count)])
+
+
+def test_refined_ring_follows_its_axis_and_keeps_its_topology():
+    # A ring of radius 0.3 and tube 0.08 covered by six balls: each chord cuts 0.3 (1 - cos 30 deg) = 0.040 inside
+    # the axis, half a radius; split at the candidates, the skeleton's chords come within REFINE_GAP radii.
+    candidates = ring_candidates()
+    corners = candidates[::120]
+    ring = SkeletalMesh(corners, np.full(6, 0.08), np.array([(k, (k + 1) % 6) for k in range(6)]), np.zeros((0, 3), int))
+    tree = cKDTree(candidates)
+    before = _axis_gap(ring.vertices, ring.radii, ring.edges, tree)
+    np.testing.assert_allclose(before, 0.3 * (1 - np.cos(np.pi / 6)) / 0.08, rtol=1e-3)
+    refined, added = refine_edges(ring, candidates, np.full(len(candidates), 0.08))
+    assert added >= 6
+    after = _axis_gap(refined.vertices, refined.radii, refined.edges, tree)
+    assert after.max() <= REFINE_GAP
+    assert np.all(np.bincount(refined.edges.ravel()) == 2) and len(refined.edges) == len(refined.vertices)
+    np.testing.assert_allclose(np.linalg.norm(refined.vertices, axis=1), 0.3, atol=1e-12)  # every ball a candidate
+    np.testing.assert_array_equal(refined.vertices[:6], corners)
+
+
+def test_refine_leaves_straight_edges_and_sheets():
+    candidates = np.linspace(0.0, 1.0, 101)[:, None] * [1.0, 0, 0]
+    line = SkeletalMesh(np.array([[0.0, 0, 0], [0.5, 0, 0], [1.0, 0, 0]]), np.full(3, 0.1), np.array([[0, 1], [1, 2]]),
+                        np.zeros((0, 3), int))
+    assert refine_edges(line, candidates, np.full(101, 0.1))[1] == 0
+    # A triangle's sides are a sheet's, even off the candidates: left as they are.
+    sheet = SkeletalMesh(np.array([[0.0, 0, 0], [1.0, 0, 0], [0.5, 0.5, 0]]), np.full(3, 0.1),
+                         np.array([[0, 1], [0, 2], [1, 2]]), np.array([[0, 1, 2]]))
+    assert refine_edges(sheet, candidates, np.full(101, 0.1))[1] == 0
+
+
+def test_refine_leaves_the_edges_of_a_junction_of_many_arms():
+    # Four arms from the origin, their candidates along a bend 0.05 off each edge's chord: the edges of a
+    # four-arm junction are left (webs between its arms hold candidates off every axis); three of the arms, from a
+    # junction of degree three, are split.
+    angles = np.radians([0.0, 90.0, 180.0, 270.0])
+    directions = np.column_stack([np.cos(angles), np.sin(angles), np.zeros(4)])
+    normal = np.array([0.0, 0, 1.0])
+    along = np.linspace(0.0, 1.0, 101)[1:-1, None]
+    candidates = np.vstack([0.4 * along * d + 0.05 * np.sin(np.pi * along) * normal for d in directions])
+    vertices = np.vstack([np.zeros(3), 0.4 * directions])
+    star = SkeletalMesh(vertices, np.full(5, 0.1), np.array([(0, k) for k in range(1, 5)]), np.zeros((0, 3), int))
+    assert refine_edges(star, candidates, np.full(len(candidates), 0.1))[1] == 0
+    tee = SkeletalMesh(vertices[:4], np.full(4, 0.1), np.array([(0, k) for k in range(1, 4)]), np.zeros((0, 3), int))
+    assert refine_edges(tee, candidates, np.full(len(candidates), 0.1))[1] == 3
+
+
+def test_an_arm_tied_across_to_its_neighbour_is_moved_to_the_junction():
+    # Two arms 50 degrees apart and a third opposite; the cover tied the second arm's first ball to the first
+    # arm's first ball (across the crease between them) instead of to the junction: rewired, the second arm hangs
+    # from the junction, whose degree is three again.
+    directions = [np.array([1.0, 0, 0]), np.array([np.cos(np.radians(50)), np.sin(np.radians(50)), 0]),
+                  np.array([-1.0, 0, 0])]
+    vertices = [np.zeros(3)] + [step * d for d in directions for step in (0.2, 0.4)]
+    edges = [(0, 1), (1, 2), (3, 4), (0, 5), (5, 6), (1, 3), (0, 1)]
+    mesh = SkeletalMesh(np.array(vertices), np.full(7, 0.1), np.array(sorted(set(edges))), np.zeros((0, 3), int))
+    candidates = np.vstack([np.linspace(0.0, 0.5, 51)[1:, None] * d for d in directions] + [np.zeros((1, 3))])
+    rewired, count = _rewire_junction_edges(mesh, candidates)
+    assert count == 1
+    assert {tuple(e) for e in rewired.edges.tolist()} == {(0, 1), (1, 2), (0, 3), (3, 4), (0, 5), (5, 6)}
+    # On the axis already: nothing moves.
+    assert _rewire_junction_edges(rewired, candidates)[1] == 0
+
+
 def test_junction_centre_follows_the_candidates_not_the_cover_vertices():
     # The T again, its cover vertices zig-zagging 0.03 off the arms' axes (as a cover's balls sit anywhere in
     # their ball): the lines through the vertices miss the junction; the candidates lie on the axes.
@@ -480,7 +559,8 @@ def test_the_branching_preset_is_fast_with_the_3d_clean_up():
 
     assert preset("branching") == preset("fast")
     assert skeleton_preset("branching") == dataclasses.replace(
-        skeleton_preset("fast"), collapse_tubes=0.75, center_junctions=True, extend_ends=True, extend_sheets=True)
+        skeleton_preset("fast"), collapse_tubes=0.75, center_junctions=True, extend_ends=True, extend_sheets=True,
+        refine_edges=True)
     assert skeleton_preset("fast", **bench.FINAL) == skeleton_preset("branching")  # the benchmark's *final*
 
 

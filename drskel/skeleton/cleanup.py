@@ -142,6 +142,10 @@ def extend_ends(mesh: SkeletalMesh, points, radii, delta: float) -> tuple[Skelet
                         edges=np.sort(np.asarray(edges, dtype=np.int64), axis=1), triangles=mesh.triangles), added
 
 
+#: Collars per sheet border: a sheet the cover stopped more than one dilated ball short of its candidates'
+#: border grows twice (slab31 clean: the truth's border 0.016 of the diagonal from the skeleton after one collar,
+#: 0.007 after two).
+SHEET_ROUNDS = 2
 #: A sheet's border vertex is extended only towards candidates within this slope of the sheet's plane (the
 #: offset's height over the plane at most this fraction of its run along the outward direction).
 SHEET_SLOPE = 0.5
@@ -310,12 +314,102 @@ MEDIAL_GAP = 0.4
 def _axis_gap(vertices: np.ndarray, radii: np.ndarray, edges: np.ndarray, tree) -> np.ndarray:
     """Per edge, the largest distance of its points to the nearest candidate (``tree``, a ``cKDTree`` of them), in
     units of its smaller ball's radius."""
+    return _axis_gap_where(vertices, radii, edges, tree)[0]
+
+
+def _axis_gap_where(vertices: np.ndarray, radii: np.ndarray, edges: np.ndarray, tree) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`_axis_gap` and, per edge, the point of it farthest from the candidates, shape (e, dim)."""
+    edges = np.asarray(edges, dtype=np.int64).reshape(-1, 2)
     if len(edges) == 0:
-        return np.zeros(0)
+        return np.zeros(0), np.zeros((0, vertices.shape[1]))
     steps = np.linspace(0.0, 1.0, 11)[:, None, None]
     along = vertices[edges[:, 0]][None] * (1 - steps) + vertices[edges[:, 1]][None] * steps
-    gap = tree.query(along.reshape(-1, vertices.shape[1]))[0].reshape(len(steps), -1).max(axis=0)
-    return gap / np.minimum(radii[edges[:, 0]], radii[edges[:, 1]])
+    distance = tree.query(along.reshape(-1, vertices.shape[1]))[0].reshape(len(steps), -1)
+    worst = along[distance.argmax(axis=0), np.arange(len(edges))]
+    return distance.max(axis=0) / np.minimum(radii[edges[:, 0]], radii[edges[:, 1]]), worst
+
+
+#: :func:`refine_edges` splits an edge that strays farther than this many radii from the candidates. The
+#: benchmark's rings (radius 0.28-0.38, tube 0.06-0.09) are covered by 7-9 balls whose chords stray 0.3-0.5
+#: radii from the ring's axis (about 1 % of the diagonal off the truth on loops32 and loops33 clean).
+REFINE_GAP = 0.25
+#: Rounds of splitting (each may halve an edge again).
+REFINE_ROUNDS = 3
+#: Edges of a junction of more arms than this are not split: where four or more arms meet, the medial axis
+#: holds webs between them whose candidates lie nearer an edge's farthest point than the arms' axes do (X35
+#: clean: the split balls 1.2-1.3 % of the diagonal off the truth, the edges 0.4-0.7 %; 0.72 -> 1.27 %).
+REFINE_MAX_DEGREE = 3
+
+
+def refine_edges(mesh: SkeletalMesh, points, radii) -> tuple[SkeletalMesh, int]:
+    """Split each curve edge that strays from the medial axis at the candidate nearest its farthest point.
+
+    A minimal cover spaces its balls as far as the dilation lets it, so on a curved tube (a ring, a bent arm)
+    the skeleton is a coarse polygon whose chords cut inside the bend: the curve skeleton's distance to the axis
+    grows with the square of the spacing. For an edge in no triangle and at no junction of more than
+    :data:`REFINE_MAX_DEGREE` arms whose :func:`_axis_gap` exceeds :data:`REFINE_GAP`, the candidate nearest
+    its point farthest from the candidates becomes a new ball (its radius the candidate's) splitting the edge
+    in two, when both halves follow the axis better than the edge and the candidate is not within a quarter
+    of its radius of either end. Up to :data:`REFINE_ROUNDS` rounds.
+    Only balls of degree two are added: the topology, the ends and the junctions do not change, and every
+    new ball is a candidate, so the skeleton stays inside the shape.
+
+    Parameters
+    ----------
+    mesh : SkeletalMesh
+    points : array_like, shape (K, dim)
+        Candidate centres (the mesh's frame).
+    radii : array_like, shape (K,)
+        Their radii.
+
+    Returns
+    -------
+    (SkeletalMesh, int)
+        The mesh with the new balls appended and the split edges replaced, and the number of balls added.
+    """
+    from scipy.spatial import cKDTree
+
+    points = as_points(points, "points", mesh.dim)
+    radii = np.asarray(radii, np.float64)
+    if len(points) == 0 or len(mesh.edges) == 0:
+        return mesh, 0
+    tree = cKDTree(points)
+    vertices, radii_out = list(mesh.vertices), list(mesh.radii)
+    edges = [tuple(e) for e in np.sort(mesh.edges, axis=1).tolist()]
+    sheet = {tuple(e) for e in np.sort(triangle_sides(mesh.triangles), axis=1).tolist()}
+    degree = np.bincount(mesh.edges.ravel(), minlength=len(mesh.vertices))
+    many_arms = set(np.flatnonzero(degree > REFINE_MAX_DEGREE).tolist())
+    added = 0
+    for _ in range(REFINE_ROUNDS):
+        array_v, array_r = np.asarray(vertices), np.asarray(radii_out)
+        gap, worst = _axis_gap_where(array_v, array_r, np.asarray(edges, dtype=np.int64), tree)
+        split, kept = [], []
+        for (a, b), edge_gap, point in zip(edges, gap, worst):
+            curve = (a, b) not in sheet and not {a, b} & many_arms  # the split balls have degree two
+            candidate = int(tree.query(point)[1]) if edge_gap > REFINE_GAP and curve else -1
+            if candidate >= 0:
+                centre, radius = points[candidate], radii[candidate]
+                ends_apart = min(np.linalg.norm(centre - array_v[v]) for v in (a, b)) > 0.25 * radius
+                trial_v, trial_r = np.vstack([array_v, centre]), np.append(array_r, radius)
+                new = len(array_v)
+                halves = _axis_gap(trial_v, trial_r, np.array([(a, new), (b, new)], dtype=np.int64), tree)
+                if ends_apart and halves.max() < edge_gap:
+                    split.append((a, b, centre, radius))
+                    continue
+            kept.append((a, b))
+        if not split:
+            break
+        for a, b, centre, radius in split:
+            new = len(vertices)
+            vertices.append(centre)
+            radii_out.append(float(radius))
+            kept += [tuple(sorted((a, new))), tuple(sorted((b, new)))]
+        edges = kept
+        added += len(split)
+    if not added:
+        return mesh, 0
+    return SkeletalMesh(vertices=np.asarray(vertices), radii=np.asarray(radii_out),
+                        edges=unique_edges(np.asarray(edges, dtype=np.int64)), triangles=mesh.triangles), added
 
 
 def _leaves_axis(before: np.ndarray, after: np.ndarray) -> bool:
@@ -489,8 +583,10 @@ def center_junctions(mesh: SkeletalMesh, points, radii) -> tuple[SkeletalMesh, i
     the medial axis (:func:`_leaves_axis`); its radius becomes that of the candidate
     nearest the new centre.
 
-    A junction of four or more arms is often covered by several junction balls joined by edges, each taking
-    some of the arms (short spurious branches, even a small loop, between them). They are merged first:
+    First, a junction edge that cuts across the crease between two arms is moved onto the arm's axis
+    (:func:`_rewire_junction_edges`). A junction of four or more arms is often covered by several junction balls
+    joined by edges, each taking some of the arms (short spurious branches, even a small loop, between them).
+    They are merged next:
 
     * three or more junctions joined by edges become the widest candidate within their balls (a junction of
       many arms is where the shape is widest), if it reaches each of their balls (:data:`CLUSTER_REACH`);
@@ -511,16 +607,89 @@ def center_junctions(mesh: SkeletalMesh, points, radii) -> tuple[SkeletalMesh, i
     Returns
     -------
     (SkeletalMesh, int)
-        The mesh (junction centres and radii moved; a merged set's other balls removed, their edges moved to
-        the first) and the number of junctions moved or merged.
+        The mesh (edges rewired; junction centres and radii moved; a merged set's other balls removed, their
+        edges moved to the first) and the number of edges rewired plus junctions moved or merged.
     """
     points = as_points(points, "points", mesh.dim)
     radii = np.asarray(radii, np.float64)
     if len(points) == 0 or len(mesh.vertices) == 0:
         return mesh, 0
+    mesh, rewired = _rewire_junction_edges(mesh, points)
     mesh, merged = _merge_split_junctions(mesh, points, radii)
     mesh, moved = _centre_junctions(mesh, points, radii)
-    return mesh, len(merged | moved)
+    return mesh, rewired + len(merged | moved)
+
+
+#: A junction's edge that strays farther than this many radii from the candidates is moved to another of the
+#: junction's neighbours when that one reaches the edge's far end within it (:func:`_rewire_junction_edges`).
+#: The benchmark's skeleton edges keep within 0.05-0.15 radii of the candidates on the tubes of X32 clean; its
+#: edge across two arms 55 degrees apart strayed 0.39 (0.036 of the diagonal off the truth); the six-arm
+#: junctions' edges, 0.44-0.47 (X15 clean), are left to the merge and centring below when no neighbour does better.
+REWIRE_GAP = 0.3
+
+
+def _length(mesh: SkeletalMesh, a: int, b: int) -> float:
+    return float(np.linalg.norm(mesh.vertices[a] - mesh.vertices[b]))
+
+
+def _segment_distance(point: np.ndarray, a: np.ndarray, b: np.ndarray) -> float:
+    """Distance of ``point`` to the segment ``a b``."""
+    ab = b - a
+    s = np.clip((point - a) @ ab / max(ab @ ab, 1e-300), 0.0, 1.0)
+    return float(np.linalg.norm(point - (a + s * ab)))
+
+
+def _rewire_junction_edges(mesh: SkeletalMesh, points: np.ndarray) -> tuple[SkeletalMesh, int]:
+    """Move each junction edge that cuts across between two arms onto the arm's axis; the number moved.
+
+    Where two arms leave a junction at a narrow angle, the cover's balls of the two arms overlap near it and the
+    triangulation ties them across the crease between the arms, so one arm hangs from a ball of the other: a
+    second junction, a spurious branch between them and an edge off the medial axis. For an edge ``x y`` in no
+    triangle whose :func:`_axis_gap` exceeds :data:`REWIRE_GAP`, with ``x`` of degree >= 3, the edge becomes
+    ``c y`` for the neighbour ``c`` of ``x`` (not already tied to ``y``) whose edge to ``y`` follows the axis best,
+    when that one keeps within :data:`REWIRE_GAP`, passes outside ``x``'s ball and is no longer than ``x y`` by
+    more than its radius: ``x`` is then another arm's ball that the edge should go round near it, not the junction
+    itself off its centre (which the centring moves). The
+    worst edges go first; the ball count and the connectivity do not change (``y`` stays tied to ``x`` through
+    ``c``).
+    """
+    from scipy.spatial import cKDTree
+
+    if len(mesh.edges) == 0:
+        return mesh, 0
+    tree = cKDTree(points)
+    edges = [tuple(e) for e in np.sort(mesh.edges, axis=1).tolist()]
+    gap = _axis_gap(mesh.vertices, mesh.radii, np.asarray(edges, dtype=np.int64), tree)
+    sheet = {tuple(e) for e in np.sort(triangle_sides(mesh.triangles), axis=1).tolist()}
+    neighbours = [set(near) for near in _neighbours(mesh)]
+    rewired = 0
+    for index in np.argsort(-gap, kind="stable").tolist():
+        if gap[index] <= REWIRE_GAP:
+            break
+        a, b = edges[index]
+        if (a, b) in sheet:
+            continue
+        options = [(x, y, c) for x, y in ((a, b), (b, a)) if len(neighbours[x]) >= 3
+                   for c in sorted(neighbours[x] - {y}) if c not in neighbours[y]
+                   and _segment_distance(mesh.vertices[x], mesh.vertices[c], mesh.vertices[y]) >= mesh.radii[x]
+                   and _length(mesh, c, y) <= _length(mesh, x, y) + mesh.radii[x]]
+        if not options:
+            continue
+        trial = _axis_gap(mesh.vertices, mesh.radii, np.array([(c, y) for _, y, c in options], dtype=np.int64), tree)
+        best = int(np.argmin(trial))
+        if trial[best] > REWIRE_GAP:
+            continue
+        x, y, c = options[best]
+        neighbours[x].discard(y)
+        neighbours[y].discard(x)
+        neighbours[c].add(y)
+        neighbours[y].add(c)
+        rewired += 1
+    if not rewired:
+        return mesh, 0
+    edges = np.array([(u, v) for u, near in enumerate(neighbours) for v in near if u < v], dtype=np.int64).reshape(-1, 2)
+    return SkeletalMesh(vertices=mesh.vertices, radii=mesh.radii, edges=unique_edges(edges),
+                        triangles=mesh.triangles), rewired
 
 
 def _neighbours(mesh: SkeletalMesh) -> list[list[int]]:

@@ -26,10 +26,12 @@ from drskel.skeleton.candidates import (
     voronoi_pole_candidates,
 )
 from drskel.skeleton.cleanup import (
+    SHEET_ROUNDS,
     center_junctions,
     extend_ends,
     extend_sheets,
     prune_ligatures,
+    refine_edges,
 )
 from drskel.skeleton.curves import (
     KIND_NAMES,
@@ -122,10 +124,10 @@ class Skeleton:
 
 
 def _timed(timings: dict, name: str, function, *args, **kwargs):
-    """``function(*args, **kwargs)``, its wall seconds stored as ``timings[name]``."""
+    """``function(*args, **kwargs)``, its wall seconds added to ``timings[name]`` (a stage run in rounds sums them)."""
     tic = time.perf_counter()
     result = function(*args, **kwargs)
-    timings[name] = time.perf_counter() - tic
+    timings[name] = timings.get(name, 0.0) + time.perf_counter() - tic
     return result
 
 
@@ -242,8 +244,13 @@ def skeleton_from_candidates(
     if config.extend_ends:  # last: the ends that the tests above kept
         mesh, _ = _timed(timings, "extending", extend_ends, mesh, candidates.points, candidates.radius, delta)
     if config.extend_sheets and mesh.dim == 3:
-        mesh, _ = _timed(timings, "sheet borders", extend_sheets, mesh, candidates.points, candidates.radius,
-                         samples.points, samples.normals, delta, config.collapse_tubes or SHEET_FLATNESS)
+        for _ in range(SHEET_ROUNDS):  # each collar reaches one dilated ball beyond the border
+            mesh, grown = _timed(timings, "sheet borders", extend_sheets, mesh, candidates.points, candidates.radius,
+                                 samples.points, samples.normals, delta, config.collapse_tubes or SHEET_FLATNESS)
+            if not grown:
+                break
+    if config.refine_edges:
+        mesh, _ = _timed(timings, "refining", refine_edges, mesh, candidates.points, candidates.radius)
     curve = (_timed(timings, "curve", curve_skeleton, mesh, samples.points, samples.normals, delta,
                     config.collapse_tubes or SHEET_FLATNESS) if mesh.dim == 3 else None)
     log.info(
