@@ -36,7 +36,7 @@ from scipy.spatial import Voronoi, cKDTree
 
 from drskel.errors import InputError
 from drskel.io.outlines import Outline, inside_outline
-from drskel.skeleton.meshing import SkeletalMesh
+from drskel.skeleton.meshing import SkeletalMesh, segment_point_distance
 
 log = logging.getLogger(__name__)
 
@@ -136,7 +136,7 @@ def medial_axis(
     # the edge's generators are the samples nearest to each of its points, so every
     # crossing edge passes within spacing / 2 of its generator: drop the edges that do.
     # They lie within one sample spacing of the boundary, where the λ rule prunes anyway.
-    clear = _segment_point_distance(diagram.vertices[ridge_vertices[:, 0]], diagram.vertices[ridge_vertices[:, 1]],
+    clear = segment_point_distance(diagram.vertices[ridge_vertices[:, 0]], diagram.vertices[ridge_vertices[:, 1]],
                                     samples[ridge_points[:, 0]]) > spacing
     ridge_vertices, ridge_points = ridge_vertices[clear], ridge_points[clear]
 
@@ -184,14 +184,6 @@ def _missing_components(outline: Outline, vertices: np.ndarray, radii: np.ndarra
         if len(members):
             added.append(members[np.argmax(radii[members])])
     return np.array(added, dtype=np.int64)
-
-
-def _segment_point_distance(a: np.ndarray, b: np.ndarray, p: np.ndarray) -> np.ndarray:
-    """(n,) distances from points ``p`` to segments ``[a, b]``, all (n, 2)."""
-    direction = b - a
-    length2 = np.maximum(np.einsum("ij,ij->i", direction, direction), np.finfo(float).tiny)
-    t = np.clip(np.einsum("ij,ij->i", p - a, direction) / length2, 0.0, 1.0)
-    return np.linalg.norm(a + t[:, None] * direction - p, axis=1)
 
 
 def _prune_leaves(n_vertices: int, edges: np.ndarray, radii: np.ndarray, significant: np.ndarray):

@@ -15,9 +15,9 @@ import numpy as np
 
 from drskel.errors import InputError
 from drskel.skeleton.curves import growth_flatness, triangle_flatness
-from drskel.skeleton.meshing import SkeletalMesh, prune_ends
+from drskel.skeleton.meshing import SkeletalMesh, prune_ends, segment_point_distance
 from drskel.skeleton.selection import coverage_matrix
-from drskel.skeleton.topology import triangle_sides, unique_edges
+from drskel.skeleton.topology import sorted_sides, triangle_sides, unique_edges
 from drskel.validate import as_points, check_delta
 
 
@@ -200,7 +200,7 @@ def extend_sheets(mesh: SkeletalMesh, points, radii, samples, normals, delta: fl
     if mesh.dim != 3 or len(mesh.triangles) == 0 or len(points) == 0:
         return mesh, 0
     vertices = mesh.vertices
-    sides = np.sort(triangle_sides(mesh.triangles), axis=1)
+    sides = sorted_sides(mesh.triangles)
     _, inverse, counts = np.unique(sides, axis=0, return_inverse=True, return_counts=True)
     border = np.flatnonzero(counts[inverse.ravel()] == 1)
     if len(border) == 0:
@@ -221,7 +221,7 @@ def extend_sheets(mesh: SkeletalMesh, points, radii, samples, normals, delta: fl
     for tri_normal, triangle in zip(np.cross(t1 - t0, t2 - t0), mesh.triangles.tolist()):
         for v in triangle:  # sheets are not oriented: each normal turned to agree with the vertex's sum so far
             plane[v] += tri_normal if plane[v] @ tri_normal >= 0 else -tri_normal
-    sheet_edges = {tuple(e) for e in unique_edges(sides).tolist()}
+    sheet_edges = set(map(tuple, sides.tolist()))
     in_sheet = np.array([tuple(e) in sheet_edges for e in np.sort(mesh.edges, axis=1).tolist()], dtype=bool)
     tube_vertex = np.zeros(n, dtype=bool)
     tube_vertex[mesh.edges[~in_sheet].reshape(-1)] = True
@@ -266,7 +266,8 @@ def extend_sheets(mesh: SkeletalMesh, points, radii, samples, normals, delta: fl
     # close a loop round the missing first one.
     failed = np.zeros(len(border_sides), dtype=bool)
     failed[unit[triangle_flatness(grown, samples, normals, delta) < threshold]] = True
-    failed[unit[(_axis_gap(grown.vertices, grown.radii, triangle_sides(collar), tree) > MEDIAL_GAP).reshape(-1, 3).any(axis=1)]] = True
+    off_axis = _axis_gap(grown.vertices, grown.radii, triangle_sides(collar), tree) > MEDIAL_GAP
+    failed[unit[off_axis.reshape(-1, 3).any(axis=1)]] = True
     collar = collar[~failed[unit]]
     used = np.unique(collar[collar >= n])
     # A border vertex whose collar was all dropped (a sheet's round corner) moves to its candidate instead,
@@ -376,7 +377,7 @@ def refine_edges(mesh: SkeletalMesh, points, radii) -> tuple[SkeletalMesh, int]:
     tree = cKDTree(points)
     vertices, radii_out = list(mesh.vertices), list(mesh.radii)
     edges = [tuple(e) for e in np.sort(mesh.edges, axis=1).tolist()]
-    sheet = {tuple(e) for e in np.sort(triangle_sides(mesh.triangles), axis=1).tolist()}
+    sheet = set(map(tuple, sorted_sides(mesh.triangles).tolist()))
     degree = np.bincount(mesh.edges.ravel(), minlength=len(mesh.vertices))
     many_arms = set(np.flatnonzero(degree > REFINE_MAX_DEGREE).tolist())
     added = 0
@@ -390,9 +391,9 @@ def refine_edges(mesh: SkeletalMesh, points, radii) -> tuple[SkeletalMesh, int]:
             if candidate >= 0:
                 centre, radius = points[candidate], radii[candidate]
                 ends_apart = min(np.linalg.norm(centre - array_v[v]) for v in (a, b)) > 0.25 * radius
-                trial_v, trial_r = np.vstack([array_v, centre]), np.append(array_r, radius)
-                new = len(array_v)
-                halves = _axis_gap(trial_v, trial_r, np.array([(a, new), (b, new)], dtype=np.int64), tree)
+                three_v = np.array([array_v[a], array_v[b], centre])  # a, b and the new ball
+                three_r = np.array([array_r[a], array_r[b], radius])
+                halves = _axis_gap(three_v, three_r, np.array([(0, 2), (1, 2)]), tree)
                 if ends_apart and halves.max() < edge_gap:
                     split.append((a, b, centre, radius))
                     continue
@@ -628,17 +629,6 @@ def center_junctions(mesh: SkeletalMesh, points, radii) -> tuple[SkeletalMesh, i
 REWIRE_GAP = 0.3
 
 
-def _length(mesh: SkeletalMesh, a: int, b: int) -> float:
-    return float(np.linalg.norm(mesh.vertices[a] - mesh.vertices[b]))
-
-
-def _segment_distance(point: np.ndarray, a: np.ndarray, b: np.ndarray) -> float:
-    """Distance of ``point`` to the segment ``a b``."""
-    ab = b - a
-    s = np.clip((point - a) @ ab / max(ab @ ab, 1e-300), 0.0, 1.0)
-    return float(np.linalg.norm(point - (a + s * ab)))
-
-
 def _rewire_junction_edges(mesh: SkeletalMesh, points: np.ndarray) -> tuple[SkeletalMesh, int]:
     """Move each junction edge that cuts across between two arms onto the arm's axis; the number moved.
 
@@ -660,7 +650,7 @@ def _rewire_junction_edges(mesh: SkeletalMesh, points: np.ndarray) -> tuple[Skel
     tree = cKDTree(points)
     edges = [tuple(e) for e in np.sort(mesh.edges, axis=1).tolist()]
     gap = _axis_gap(mesh.vertices, mesh.radii, np.asarray(edges, dtype=np.int64), tree)
-    sheet = {tuple(e) for e in np.sort(triangle_sides(mesh.triangles), axis=1).tolist()}
+    sheet = set(map(tuple, sorted_sides(mesh.triangles).tolist()))
     neighbours = [set(near) for near in _neighbours(mesh)]
     rewired = 0
     for index in np.argsort(-gap, kind="stable").tolist():
@@ -669,17 +659,22 @@ def _rewire_junction_edges(mesh: SkeletalMesh, points: np.ndarray) -> tuple[Skel
         a, b = edges[index]
         if (a, b) in sheet:
             continue
-        options = [(x, y, c) for x, y in ((a, b), (b, a)) if len(neighbours[x]) >= 3
-                   for c in sorted(neighbours[x] - {y}) if c not in neighbours[y]
-                   and _segment_distance(mesh.vertices[x], mesh.vertices[c], mesh.vertices[y]) >= mesh.radii[x]
-                   and _length(mesh, c, y) <= _length(mesh, x, y) + mesh.radii[x]]
-        if not options:
+        options = np.array([(x, y, c) for x, y in ((a, b), (b, a)) if len(neighbours[x]) >= 3
+                            for c in sorted(neighbours[x] - {y}) if c not in neighbours[y]], dtype=np.int64)
+        if len(options) == 0:
             continue
-        trial = _axis_gap(mesh.vertices, mesh.radii, np.array([(c, y) for _, y, c in options], dtype=np.int64), tree)
+        at_x, at_y, at_c = (mesh.vertices[options[:, k]] for k in range(3))
+        radius_x = mesh.radii[options[:, 0]]
+        around = segment_point_distance(at_c, at_y, at_x) >= radius_x  # the new edge goes round x's ball ...
+        local = np.linalg.norm(at_c - at_y, axis=1) <= np.linalg.norm(at_x - at_y, axis=1) + radius_x  # ... near it
+        options = options[around & local]
+        if len(options) == 0:
+            continue
+        trial = _axis_gap(mesh.vertices, mesh.radii, options[:, [2, 1]], tree)
         best = int(np.argmin(trial))
         if trial[best] > REWIRE_GAP:
             continue
-        x, y, c = options[best]
+        x, y, c = options[best].tolist()
         neighbours[x].discard(y)
         neighbours[y].discard(x)
         neighbours[c].add(y)
@@ -687,7 +682,7 @@ def _rewire_junction_edges(mesh: SkeletalMesh, points: np.ndarray) -> tuple[Skel
         rewired += 1
     if not rewired:
         return mesh, 0
-    edges = np.array([(u, v) for u, near in enumerate(neighbours) for v in near if u < v], dtype=np.int64).reshape(-1, 2)
+    edges = np.array([(u, v) for u, near in enumerate(neighbours) for v in near if u < v], dtype=np.int64)
     return SkeletalMesh(vertices=mesh.vertices, radii=mesh.radii, edges=unique_edges(edges),
                         triangles=mesh.triangles), rewired
 

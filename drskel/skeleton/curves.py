@@ -26,7 +26,7 @@ from scipy.sparse.csgraph import connected_components
 from drskel.errors import InputError
 from drskel.skeleton.meshing import SkeletalMesh
 from drskel.skeleton.selection import coverage_matrix
-from drskel.skeleton.topology import graph_structure
+from drskel.skeleton.topology import graph_structure, sorted_sides, unique_edges
 from drskel.validate import as_points, check_delta
 
 #: A triangle whose balls' covered normals n have a mean (n . t)^2 of at least this with its unit normal t is
@@ -73,15 +73,6 @@ class CurveSkeleton:
 
 
 KIND_NAMES = {0: "curve", 1: "end", 2: "junction", 3: "sheet", 4: "sheet_junction"}
-
-
-def _unique_edges(edges: np.ndarray) -> np.ndarray:
-    edges = np.sort(np.asarray(edges, np.int64).reshape(-1, 2), axis=1)
-    return np.unique(edges[edges[:, 0] != edges[:, 1]], axis=0)
-
-
-def _sides(triangles: np.ndarray) -> np.ndarray:
-    return np.sort(triangles[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2), axis=1)
 
 
 def triangle_flatness(mesh: SkeletalMesh, samples, normals, delta: float) -> np.ndarray:
@@ -146,7 +137,7 @@ def _break_small_cycles(vertices: np.ndarray, radii: np.ndarray, edges: np.ndarr
 
 def _grown_sheets(triangles: np.ndarray, seed: np.ndarray, growable: np.ndarray) -> np.ndarray:
     """``seed`` grown through shared sides to the ``growable`` triangles."""
-    sides = _sides(triangles)
+    sides = sorted_sides(triangles)
     key = sides[:, 0] * (int(triangles.max(initial=0)) + 1) + sides[:, 1]
     _, side_id = np.unique(key, return_inverse=True)
     owner = np.repeat(np.arange(len(triangles)), 3)
@@ -184,12 +175,12 @@ def collapse_tubes(mesh: SkeletalMesh, samples, normals, delta: float,
     flat = triangle_flatness(mesh, samples, normals, delta)
     sheet = _grown_sheets(mesh.triangles, flat >= flatness, flat >= growth_flatness(flatness))
     sheet[sheet] = _wide_sheets(mesh, mesh.triangles[sheet])
-    edges = _unique_edges(np.vstack([mesh.edges, _sides(mesh.triangles)]))
+    edges = unique_edges(np.vstack([mesh.edges, sorted_sides(mesh.triangles)]))
     sheet |= _sheet_corners(mesh, edges, sheet)
     kept, tubes = mesh.triangles[sheet], mesh.triangles[~sheet]
     present = set(map(tuple, edges.tolist()))
-    protected = set(map(tuple, _sides(kept).tolist()))
-    sides = _sides(tubes).reshape(-1, 3, 2)
+    protected = set(map(tuple, sorted_sides(kept).tolist()))
+    sides = sorted_sides(tubes).reshape(-1, 3, 2)
     length = np.linalg.norm(mesh.vertices[sides[:, :, 0]] - mesh.vertices[sides[:, :, 1]], axis=2)
     longest = np.argmax(length, axis=1)
     for k in np.argsort(-length[np.arange(len(tubes)), longest], kind="stable"):
@@ -220,10 +211,10 @@ def _sheet_corners(mesh: SkeletalMesh, edges: np.ndarray, sheet: np.ndarray) -> 
     for a, b in ((edges[:, 0], edges[:, 1]), (edges[:, 1], edges[:, 0])):
         np.add.at(off_sheet_ties, a, ~on_sheet[b])
     tip = ~on_sheet & (off_sheet_ties == 0)
-    sheet_sides = set(map(tuple, _sides(mesh.triangles[sheet]).tolist()))
+    sheet_sides = set(map(tuple, sorted_sides(mesh.triangles[sheet]).tolist()))
     for k in np.flatnonzero(~sheet).tolist():
         triangle = mesh.triangles[k]
-        sides = map(tuple, _sides(triangle[None]).tolist())
+        sides = map(tuple, sorted_sides(triangle[None]).tolist())
         corner[k] = (tip[triangle].sum() == 1 and on_sheet[triangle].sum() == 2
                      and any(side in sheet_sides for side in sides))
     return corner
@@ -246,7 +237,7 @@ def _sheet_labels(n: int, triangles: np.ndarray) -> np.ndarray:
     label = np.full(n, -1, dtype=np.int64)
     if len(triangles) == 0:
         return label
-    sides = _sides(triangles)
+    sides = sorted_sides(triangles)
     graph = scipy.sparse.coo_matrix((np.ones(len(sides)), (sides[:, 0], sides[:, 1])), shape=(n, n))
     _, component = connected_components(graph, directed=False)
     used = np.unique(triangles)
@@ -257,7 +248,7 @@ def _sheet_labels(n: int, triangles: np.ndarray) -> np.ndarray:
 def _node_clusters(mesh: SkeletalMesh) -> np.ndarray:
     """Per vertex, the node it contracts to: a sheet, a cluster of junction balls, or itself."""
     n = len(mesh.vertices)
-    edges = _unique_edges(np.vstack([mesh.edges, _sides(mesh.triangles)]))
+    edges = unique_edges(np.vstack([mesh.edges, sorted_sides(mesh.triangles)]))
     degree = np.bincount(edges.ravel(), minlength=n)
     sheet = _sheet_labels(n, mesh.triangles)
     joint = (degree >= 3) | (sheet >= 0)
@@ -292,7 +283,7 @@ def graph_counts(mesh: SkeletalMesh) -> dict:
     """
     n = len(mesh.vertices)
     cluster = _node_clusters(mesh)
-    edges = _unique_edges(cluster[_unique_edges(np.vstack([mesh.edges, _sides(mesh.triangles)]))])
+    edges = unique_edges(cluster[unique_edges(np.vstack([mesh.edges, sorted_sides(mesh.triangles)]))])
     nodes = int(cluster.max(initial=-1)) + 1
     sheet_nodes = np.unique(cluster[_sheet_labels(n, mesh.triangles) >= 0])
     # Two pendant dummies per sheet make it a node whatever its degree; they are taken off the counts.
@@ -325,7 +316,7 @@ def curve_skeleton(mesh: SkeletalMesh, samples, normals, delta: float,
     edges = collapsed.edges
     degree = np.bincount(edges.ravel(), minlength=n)
     sheet = _sheet_labels(n, collapsed.triangles) >= 0
-    sheet_sides = set(map(tuple, _sides(collapsed.triangles).tolist()))
+    sheet_sides = set(map(tuple, sorted_sides(collapsed.triangles).tolist()))
     attached = np.zeros(n, dtype=bool)
     for a, b in edges.tolist():
         if (a, b) not in sheet_sides:

@@ -72,6 +72,14 @@ class SkeletalMesh:
         return in_triangle
 
 
+def segment_point_distance(a: np.ndarray, b: np.ndarray, p: np.ndarray) -> np.ndarray:
+    """(n,) distances from points ``p`` to segments ``[a, b]``, all (n, dim)."""
+    direction = b - a
+    length2 = np.maximum(np.einsum("ij,ij->i", direction, direction), np.finfo(float).tiny)
+    t = np.clip(np.einsum("ij,ij->i", p - a, direction) / length2, 0.0, 1.0)
+    return np.linalg.norm(a + t[:, None] * direction - p, axis=1)
+
+
 def regular_triangulation(points, weights, joggle: bool = False) -> np.ndarray:
     """Regular (weighted Delaunay) triangulation of weighted points.
 

@@ -20,14 +20,19 @@ from drskel.validate import as_cells
 
 
 def unique_edges(edges: np.ndarray) -> np.ndarray:
-    """(e, 2) int edges as sorted, distinct (i < j) rows, loops (i, i) dropped."""
-    edges = np.sort(edges, axis=1)
+    """Vertex pairs (anything of 2k ints) as (e, 2) int64 sorted, distinct (i < j) rows, loops (i, i) dropped."""
+    edges = np.sort(np.asarray(edges, np.int64).reshape(-1, 2), axis=1)
     return np.unique(edges[edges[:, 0] != edges[:, 1]], axis=0)
 
 
 def triangle_sides(triangles: np.ndarray) -> np.ndarray:
     """The three sides of each (t, 3) triangle as (3t, 2) edges, in triangle order."""
     return triangles[:, [0, 1, 1, 2, 0, 2]].reshape(-1, 2)
+
+
+def sorted_sides(triangles: np.ndarray) -> np.ndarray:
+    """:func:`triangle_sides` with each side's two vertices in increasing order (as edges are stored)."""
+    return np.sort(triangle_sides(triangles), axis=1)
 
 
 def _gf2_rank(columns: list[int]) -> int:
