@@ -154,7 +154,8 @@ class SkeletonConfig:
     extend_sheets: bool = option(
         False,
         "3D: extend each sheet's border by a collar of triangles to the farthest candidates beyond it within its "
-        "dilated balls, as extend_ends does for the ends of tubes",
+        "dilated balls, as extend_ends does for the ends of tubes, and close the notches its border keeps round a tube's "
+        "root",
     )
     center_junctions: bool = option(
         False,

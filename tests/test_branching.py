@@ -22,6 +22,7 @@ from drskel.skeleton.cleanup import (
     center_junctions,
     extend_ends,
     extend_sheets,
+    fill_sheet_notches,
     prune_ligatures,
     refine_edges,
 )
@@ -333,6 +334,37 @@ def test_sheet_corner_with_a_tube_is_the_tubes_end():
     grown, added = extend_sheets(mesh, flat, np.full(len(flat), 0.1), samples, normals, 0.1, 0.75)
     assert added == 15  # the corner (0.4, 0.4) where the tube leaves is not moved
     assert not np.any(np.all(np.isclose(grown.vertices[26:], [0.5, 0.5, 0.0]), axis=1))
+
+def notched_sheet():
+    """The square sheet less its triangle 1 2 7 on the border (and the side 1 2): ball 7, at (0, -0.2), keeps a
+    notch of 45 degrees between its border sides 7 1 and 7 2, its fan turning the other 315."""
+    sheet = square_sheet()
+    keep = ~np.all(sheet.triangles == [1, 2, 7], axis=1)
+    edges = sheet.edges[~np.all(sheet.edges == [1, 2], axis=1)]
+    return SkeletalMesh(sheet.vertices, sheet.radii, edges, sheet.triangles[keep])
+
+
+def test_a_sheets_notch_is_closed_where_the_candidates_cover_it():
+    mesh = notched_sheet()
+    samples, normals = slab_faces()
+    grid = np.linspace(-0.5, 0.5, 41)
+    flat = np.array([[x, y, 0.0] for x in grid for y in grid])
+    closed, added = fill_sheet_notches(mesh, flat, samples, normals, 0.1, 0.75)
+    assert added == 1
+    np.testing.assert_array_equal(closed.triangles[-1], [1, 2, 7])
+    assert [1, 2] in closed.edges.tolist()
+    np.testing.assert_array_equal(closed.vertices, mesh.vertices)  # no ball added or moved
+    assert metrics.betti_numbers(len(closed.vertices), closed.edges, closed.triangles) == (1, 0)
+    # The whole sheet has no notch: a straight border and convex corners are left as they are.
+    sheet = square_sheet()
+    assert fill_sheet_notches(sheet, flat, samples, normals, 0.1, 0.75)[1] == 0
+    # No candidate in the notch (the medial sheet has a gap there): not closed.
+    outside = flat[~((flat[:, 1] < -0.15) & (np.abs(flat[:, 0] - 0.1) < 0.2))]
+    assert fill_sheet_notches(mesh, outside, samples, normals, 0.1, 0.75)[1] == 0
+    # Covered normals in the notch's plane (a tube's round side, not a sheet's faces): not closed.
+    rim = np.tile([[1.0, 0.0, 0.0]], (len(samples), 1))
+    assert fill_sheet_notches(mesh, flat, samples, rim, 0.1, 0.75)[1] == 0
+
 
 def test_junction_moves_to_where_the_branches_meet():
     # A T (junction at the origin) whose cover put the junction ball 0.06 down the stem; candidates on the axes.

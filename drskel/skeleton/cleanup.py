@@ -303,6 +303,91 @@ def extend_sheets(mesh: SkeletalMesh, points, radii, samples, normals, delta: fl
                         triangles=np.vstack([mesh.triangles, collar])), len(used) + len(corners)
 
 
+#: :func:`fill_sheet_notches` closes a notch whose two border sides and the fan between them go round within this
+#: angle (radians) of a full turn: the sheet is flat there and the notch is a gap in it, not a fold.
+NOTCH_TURN = np.radians(20.0)
+#: Nor a notch wider than this (radians): nearer a straight border, the triangle would be a sliver along it.
+NOTCH_MAX = np.radians(160.0)
+#: Rounds of closing (a closed notch may leave one at its far corner).
+NOTCH_ROUNDS = 2
+
+
+def _corner_angle(at: np.ndarray, u: np.ndarray, w: np.ndarray) -> float:
+    """The angle at ``at`` between the directions to ``u`` and ``w``."""
+    a, b = u - at, w - at
+    return float(np.arccos(np.clip(a @ b / max(np.linalg.norm(a) * np.linalg.norm(b), 1e-300), -1.0, 1.0)))
+
+
+def fill_sheet_notches(mesh: SkeletalMesh, points, samples, normals, delta: float,
+                       flatness: float) -> tuple[SkeletalMesh, int]:
+    """Close the notches of each sheet's border with a triangle between balls it already has.
+
+    Where a tube leaves a sheet, the cover's balls round the tube's root leave the sheet's border with a notch
+    -- a border vertex ``v`` whose triangles turn more than half a turn, its two border sides ``v a`` and
+    ``v b`` opening less -- and :func:`extend_sheets` grows no collar from a ball that carries a tube. The
+    sheet's part in the notch is then missing from the skeleton although the candidates cover it. The triangle
+    ``v a b`` closes the notch when ``a`` and ``b`` are not already joined, the fan at ``v`` and the notch go
+    round within :data:`NOTCH_TURN` of a full turn (the sheet is flat about ``v``), the notch opens less than
+    :data:`NOTCH_MAX`, the triangle is a sheet (its flatness, as :func:`extend_sheets` tests a collar's) and its
+    new side ``a b`` and its centroid follow the medial axis (within :data:`MEDIAL_GAP` radii of a candidate).
+    The narrowest notches go first, a ball in one new triangle a round; :data:`NOTCH_ROUNDS` rounds. No ball is
+    added or moved, so the skeleton stays where the candidates are.
+
+    Returns
+    -------
+    (SkeletalMesh, int)
+        The mesh with the new triangles and their sides appended, and the number of triangles added.
+    """
+    from scipy.spatial import cKDTree
+
+    points = as_points(points, "points", mesh.dim)
+    delta = check_delta(delta)
+    if mesh.dim != 3 or len(mesh.triangles) == 0 or len(points) == 0:
+        return mesh, 0
+    tree = cKDTree(points)
+    threshold = growth_flatness(flatness)
+    added = 0
+    for _ in range(NOTCH_ROUNDS):
+        vertices, triangles = mesh.vertices, mesh.triangles
+        sides, counts = np.unique(sorted_sides(triangles), axis=0, return_counts=True)
+        ends_of: dict[int, list[int]] = {}
+        for a, b in sides[counts == 1].tolist():
+            ends_of.setdefault(a, []).append(b)
+            ends_of.setdefault(b, []).append(a)
+        joined = set(map(tuple, np.sort(mesh.edges, axis=1).tolist()))
+        notches = []
+        for v, ends in ends_of.items():
+            if len(ends) != 2 or tuple(sorted(ends)) in joined:
+                continue
+            a, b = ends
+            fan = sum(_corner_angle(vertices[v], *vertices[[u for u in t if u != v]])
+                      for t in triangles[(triangles == v).any(axis=1)].tolist())
+            notch = _corner_angle(vertices[v], vertices[a], vertices[b])
+            if fan > np.pi and notch < NOTCH_MAX and abs(fan + notch - 2 * np.pi) < NOTCH_TURN:
+                notches.append((notch, v, a, b))
+        if not notches:
+            break
+        notches.sort()
+        closing = np.sort(np.array([(v, a, b) for _, v, a, b in notches], dtype=np.int64), axis=1)
+        flat = triangle_flatness(SkeletalMesh(vertices, mesh.radii, mesh.edges, closing), samples, normals, delta)
+        side_gap = _axis_gap(vertices, mesh.radii, np.array([(a, b) for _, _, a, b in notches]), tree)
+        centroid_gap = tree.query(vertices[closing].mean(axis=1))[0] / mesh.radii[closing].min(axis=1)
+        ok = (flat >= threshold) & (side_gap <= MEDIAL_GAP) & (centroid_gap <= MEDIAL_GAP)
+        used, new = set(), []
+        for triangle in closing[ok].tolist():
+            if not used & set(triangle):
+                used.update(triangle)
+                new.append(triangle)
+        if not new:
+            break
+        new = np.asarray(new, dtype=np.int64)
+        mesh = SkeletalMesh(vertices=vertices, radii=mesh.radii,
+                            edges=unique_edges(np.vstack([mesh.edges, triangle_sides(new)])),
+                            triangles=np.vstack([triangles, new]))
+        added += len(new)
+    return mesh, added
+
+
 #: An edge that a clean-up step adds or moves must follow the medial axis: every point of it within this fraction
 #: of its smaller ball's radius of a candidate (or no farther than it was before the move). The benchmark's
 #: skeleton edges keep within 0.13-0.26 of a radius on the slabs (slab24, slab29 clean: median 0.13-0.16), up
@@ -427,7 +512,9 @@ BRANCH_LINE_VERTICES = 2
 #: The lines must pass, root-mean-square, within this fraction of the junction's radius of their meeting point.
 #: Without this test a ring's junction with its connector (curved branches) moved off the axis: loops1 0.012 ->
 #: 0.030 of the diagonal; at 0.25 it stays (0.012) and T0, X0 keep their gain (0.010, 0.005); at 0.1 T0 loses it.
-MEET = 0.25
+#: 0.3: T37 clean's and noisy X37's lines met 0.03 from the truth's junction missing by 0.26-0.27 radii, and were
+#: refused at 0.25 (2.02 -> 1.40 %, 3.05 -> 1.12 % of the diagonal; loops1 is the same at 0.3).
+MEET = 0.3
 #: The centring fits each branch's line through the candidates that its first vertices own (nearest of the
 #: skeleton's vertices) in a shell around the junction, from its radius to ``LINE_WINDOWS[k][1]`` radii; the
 #: shell follows the meeting point ``LINE_ITERATIONS`` times; the first shell whose lines pass the tests wins.

@@ -30,6 +30,7 @@ from drskel.skeleton.cleanup import (
     center_junctions,
     extend_ends,
     extend_sheets,
+    fill_sheet_notches,
     prune_ligatures,
     refine_edges,
 )
@@ -84,7 +85,7 @@ class Skeleton:
         less the end balls pruned from corners (``prune_angle``) and the ligatures (``ligature``); in 3D with
         ``collapse_tubes``, the triangles on tubes collapsed into edges; with ``extend_ends``, the candidates
         that extend its ends appended; with ``extend_sheets``, those that extend its sheets' borders, with
-        their collar triangles.
+        their collar triangles, and the triangles that close its borders' notches.
     delta : float
         The coverage dilation used.
     bridged : numpy.ndarray, shape (M,), bool
@@ -249,6 +250,8 @@ def skeleton_from_candidates(
                                  samples.points, samples.normals, delta, config.collapse_tubes or SHEET_FLATNESS)
             if not grown:
                 break
+        mesh, _ = _timed(timings, "sheet borders", fill_sheet_notches, mesh, candidates.points, samples.points,
+                         samples.normals, delta, config.collapse_tubes or SHEET_FLATNESS)
     if config.refine_edges:
         mesh, _ = _timed(timings, "refining", refine_edges, mesh, candidates.points, candidates.radius)
     curve = (_timed(timings, "curve", curve_skeleton, mesh, samples.points, samples.normals, delta,
