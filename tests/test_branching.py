@@ -349,7 +349,7 @@ def test_a_sheets_notch_is_closed_where_the_candidates_cover_it():
     samples, normals = slab_faces()
     grid = np.linspace(-0.5, 0.5, 41)
     flat = np.array([[x, y, 0.0] for x in grid for y in grid])
-    closed, added = fill_sheet_notches(mesh, flat, samples, normals, 0.1, 0.75)
+    closed, added = fill_sheet_notches(mesh, flat, np.full(len(flat), 0.1), samples, normals, 0.1, 0.75)
     assert added == 1
     np.testing.assert_array_equal(closed.triangles[-1], [1, 2, 7])
     assert [1, 2] in closed.edges.tolist()
@@ -357,14 +357,34 @@ def test_a_sheets_notch_is_closed_where_the_candidates_cover_it():
     assert metrics.betti_numbers(len(closed.vertices), closed.edges, closed.triangles) == (1, 0)
     # The whole sheet has no notch: a straight border and convex corners are left as they are.
     sheet = square_sheet()
-    assert fill_sheet_notches(sheet, flat, samples, normals, 0.1, 0.75)[1] == 0
+    assert fill_sheet_notches(sheet, flat, np.full(len(flat), 0.1), samples, normals, 0.1, 0.75)[1] == 0
     # No candidate in the notch (the medial sheet has a gap there): not closed.
     outside = flat[~((flat[:, 1] < -0.15) & (np.abs(flat[:, 0] - 0.1) < 0.2))]
-    assert fill_sheet_notches(mesh, outside, samples, normals, 0.1, 0.75)[1] == 0
+    assert fill_sheet_notches(mesh, outside, np.full(len(outside), 0.1), samples, normals, 0.1, 0.75)[1] == 0
     # Covered normals in the notch's plane (a tube's round side, not a sheet's faces): not closed.
     rim = np.tile([[1.0, 0.0, 0.0]], (len(samples), 1))
-    assert fill_sheet_notches(mesh, flat, samples, rim, 0.1, 0.75)[1] == 0
+    assert fill_sheet_notches(mesh, flat, np.full(len(flat), 0.1), samples, rim, 0.1, 0.75)[1] == 0
 
+
+
+def test_a_notch_whose_side_cuts_across_the_border_is_closed_on_a_candidate_between():
+    # The medial sheet's border bends in under the notch's side 1 2 (y = -0.4, x in [-0.2, 0]): its midpoint
+    # is 0.05 (half a radius) from the candidates, so the triangle 1 2 7 would leave the axis.
+    mesh = notched_sheet()
+    samples, normals = slab_faces()
+    grid = np.linspace(-0.5, 0.5, 41)
+    flat = np.array([[x, y, 0.0] for x in grid for y in grid])
+    bent = flat[~((flat[:, 1] < -0.36) & (flat[:, 0] > -0.19) & (flat[:, 0] < -0.01))]
+    closed, added = fill_sheet_notches(mesh, bent, np.full(len(bent), 0.1), samples, normals, 0.1, 0.75)
+    assert added == 2
+    new_ball = closed.vertices[-1]  # a candidate on the bent border, between the side's ends
+    assert np.isclose(np.abs(bent - new_ball).sum(axis=1), 0.0).any()
+    assert np.isclose(new_ball[1], -0.35) and -0.2 < new_ball[0] < 0.0 and closed.radii[-1] == 0.1
+    np.testing.assert_array_equal(closed.vertices[:-1], mesh.vertices)  # no ball moved
+    ball = len(mesh.vertices)
+    np.testing.assert_array_equal(closed.triangles[-2:], [[1, 7, ball], [2, 7, ball]])
+    assert [1, 2] not in closed.edges.tolist()
+    assert metrics.betti_numbers(len(closed.vertices), closed.edges, closed.triangles) == (1, 0)
 
 def test_junction_moves_to_where_the_branches_meet():
     # A T (junction at the origin) whose cover put the junction ball 0.06 down the stem; candidates on the axes.

@@ -318,29 +318,50 @@ def _corner_angle(at: np.ndarray, u: np.ndarray, w: np.ndarray) -> float:
     return float(np.arccos(np.clip(a @ b / max(np.linalg.norm(a) * np.linalg.norm(b), 1e-300), -1.0, 1.0)))
 
 
-def fill_sheet_notches(mesh: SkeletalMesh, points, samples, normals, delta: float,
+def fill_sheet_notches(mesh: SkeletalMesh, points, radii, samples, normals, delta: float,
                        flatness: float) -> tuple[SkeletalMesh, int]:
-    """Close the notches of each sheet's border with a triangle between balls it already has.
+    """Close the notches of each sheet's border with triangles on the balls round them.
 
     Where a tube leaves a sheet, the cover's balls round the tube's root leave the sheet's border with a notch
     -- a border vertex ``v`` whose triangles turn more than half a turn, its two border sides ``v a`` and
-    ``v b`` opening less -- and :func:`extend_sheets` grows no collar from a ball that carries a tube. The
-    sheet's part in the notch is then missing from the skeleton although the candidates cover it. The triangle
-    ``v a b`` closes the notch when ``a`` and ``b`` are not already joined, the fan at ``v`` and the notch go
-    round within :data:`NOTCH_TURN` of a full turn (the sheet is flat about ``v``), the notch opens less than
-    :data:`NOTCH_MAX`, the triangle is a sheet (its flatness, as :func:`extend_sheets` tests a collar's) and its
-    new side ``a b`` and its centroid follow the medial axis (within :data:`MEDIAL_GAP` radii of a candidate).
-    The narrowest notches go first, a ball in one new triangle a round; :data:`NOTCH_ROUNDS` rounds. No ball is
-    added or moved, so the skeleton stays where the candidates are.
+    ``v b`` opening less (:func:`_border_notches`) -- and :func:`extend_sheets` grows no collar from a ball
+    that carries a tube. The sheet's part in the notch is then missing from the skeleton although the
+    candidates cover it. A notch is closed when the triangle ``v a b`` is a sheet (its flatness, as
+    :func:`extend_sheets` tests a collar's) whose centroid is within :data:`MEDIAL_GAP` radii of a candidate:
+
+    * by that triangle, when its new side ``a b`` follows the medial axis too (:func:`_axis_gap` within
+      :data:`MEDIAL_GAP`);
+    * else by the two triangles ``v a c`` and ``v c b`` on a new ball ``c``, the candidate nearest the side's
+      farthest point (its radius the candidate's), when ``c`` lies in the notch's wedge, ``a c``, ``c b`` and
+      ``v c`` follow the axis and both centroids are near a candidate: the border there bends round the
+      tube's root, and the straight side would cut across it.
+
+    The narrowest notches go first, a ball in one closed notch a round; :data:`NOTCH_ROUNDS` rounds. No ball
+    is moved, and a new ball is a candidate, so the skeleton stays where the candidates are.
+
+    Parameters
+    ----------
+    mesh : SkeletalMesh
+    points : array_like, shape (K, 3)
+        Candidate centres (the mesh's frame).
+    radii : array_like, shape (K,)
+        Their radii.
+    samples, normals : array_like, shape (N, 3)
+        The surface samples and their unit normals, for the flatness test.
+    delta : float
+        The cover's dilation.
+    flatness : float
+        The sheet flatness that :func:`extend_sheets` uses.
 
     Returns
     -------
     (SkeletalMesh, int)
-        The mesh with the new triangles and their sides appended, and the number of triangles added.
+        The mesh with the new balls, triangles and sides appended, and the number of triangles added.
     """
     from scipy.spatial import cKDTree
 
     points = as_points(points, "points", mesh.dim)
+    radii = np.asarray(radii, np.float64)
     delta = check_delta(delta)
     if mesh.dim != 3 or len(mesh.triangles) == 0 or len(points) == 0:
         return mesh, 0
@@ -349,43 +370,92 @@ def fill_sheet_notches(mesh: SkeletalMesh, points, samples, normals, delta: floa
     added = 0
     for _ in range(NOTCH_ROUNDS):
         vertices, triangles = mesh.vertices, mesh.triangles
-        sides, counts = np.unique(sorted_sides(triangles), axis=0, return_counts=True)
-        ends_of: dict[int, list[int]] = {}
-        for a, b in sides[counts == 1].tolist():
-            ends_of.setdefault(a, []).append(b)
-            ends_of.setdefault(b, []).append(a)
-        joined = set(map(tuple, np.sort(mesh.edges, axis=1).tolist()))
-        notches = []
-        for v, ends in ends_of.items():
-            if len(ends) != 2 or tuple(sorted(ends)) in joined:
-                continue
-            a, b = ends
-            fan = sum(_corner_angle(vertices[v], *vertices[[u for u in t if u != v]])
-                      for t in triangles[(triangles == v).any(axis=1)].tolist())
-            notch = _corner_angle(vertices[v], vertices[a], vertices[b])
-            if fan > np.pi and notch < NOTCH_MAX and abs(fan + notch - 2 * np.pi) < NOTCH_TURN:
-                notches.append((notch, v, a, b))
+        notches = _border_notches(mesh)
         if not notches:
             break
         notches.sort()
-        closing = np.sort(np.array([(v, a, b) for _, v, a, b in notches], dtype=np.int64), axis=1)
-        flat = triangle_flatness(SkeletalMesh(vertices, mesh.radii, mesh.edges, closing), samples, normals, delta)
-        side_gap = _axis_gap(vertices, mesh.radii, np.array([(a, b) for _, _, a, b in notches]), tree)
-        centroid_gap = tree.query(vertices[closing].mean(axis=1))[0] / mesh.radii[closing].min(axis=1)
-        ok = (flat >= threshold) & (side_gap <= MEDIAL_GAP) & (centroid_gap <= MEDIAL_GAP)
-        used, new = set(), []
-        for triangle in closing[ok].tolist():
-            if not used & set(triangle):
-                used.update(triangle)
-                new.append(triangle)
+        # Each notch is closed by the triangle v a b or, where its new side a b strays from the axis, by the
+        # two triangles v a c and v c b on the candidate c nearest that side's farthest point.
+        whole = np.array([(v, a, b) for _, v, a, b in notches], dtype=np.int64)
+        gap, farthest = _axis_gap_where(vertices, mesh.radii, whole[:, 1:], tree)
+        split_ball = tree.query(farthest)[1]
+        balls = np.vstack([vertices, points[split_ball]])
+        ball_radii = np.concatenate([mesh.radii, radii[split_ball]])
+        c = len(vertices) + np.arange(len(notches))
+        # The notch is a sheet when the whole triangle is (a half, smaller, is flat or not on fewer samples).
+        flat = triangle_flatness(SkeletalMesh(vertices, mesh.radii, mesh.edges, np.sort(whole, axis=1)),
+                                 samples, normals, delta)
+        halves = np.vstack([np.stack([whole[:, 0], whole[:, 1], c], axis=1),
+                            np.stack([whole[:, 0], c, whole[:, 2]], axis=1)])
+        trials = np.vstack([whole, halves])
+        centroid_gap = (tree.query(balls[trials].mean(axis=1))[0]
+                        / ball_radii[trials].min(axis=1)).reshape(3, len(whole))
+        sheet = (flat >= threshold) & (centroid_gap[0] <= MEDIAL_GAP)
+        whole_ok = sheet & (gap <= MEDIAL_GAP)
+        spokes = np.vstack([np.stack([whole[:, 1], c], axis=1), np.stack([c, whole[:, 2]], axis=1),
+                            np.stack([whole[:, 0], c], axis=1)])
+        spokes_ok = (_axis_gap(balls, ball_radii, spokes, tree) <= MEDIAL_GAP).reshape(3, len(whole)).all(axis=0)
+        split_ok = (sheet & ~whole_ok & spokes_ok & (centroid_gap[1:] <= MEDIAL_GAP).all(axis=0)
+                    & _inside_notch(balls, whole, c, ball_radii))
+        used, new, new_balls = set(), [], []
+        for j, (v, a, b) in enumerate(whole.tolist()):
+            if used & {v, a, b} or not (whole_ok[j] or split_ok[j]):
+                continue
+            used.update((v, a, b))
+            if whole_ok[j]:
+                new.append((v, a, b))
+            else:
+                ball = len(vertices) + len(new_balls)
+                new_balls.append(split_ball[j])
+                new += [(v, a, ball), (v, ball, b)]
         if not new:
             break
-        new = np.asarray(new, dtype=np.int64)
-        mesh = SkeletalMesh(vertices=vertices, radii=mesh.radii,
+        new = np.sort(np.asarray(new, dtype=np.int64), axis=1)
+        new_balls = np.asarray(new_balls, dtype=np.int64)
+        mesh = SkeletalMesh(vertices=np.vstack([vertices, points[new_balls]]),
+                            radii=np.concatenate([mesh.radii, radii[new_balls]]),
                             edges=unique_edges(np.vstack([mesh.edges, triangle_sides(new)])),
                             triangles=np.vstack([triangles, new]))
         added += len(new)
     return mesh, added
+
+
+def _border_notches(mesh: SkeletalMesh) -> list[tuple[float, int, int, int]]:
+    """The notches of a mesh's sheet borders, as ``(opening angle, v, a, b)``: a border vertex ``v`` with two
+    border sides ``v a`` and ``v b``, ``a`` and ``b`` not joined, whose fan turns more than half a turn and, with
+    the notch, a full turn within :data:`NOTCH_TURN`; the notch opens less than :data:`NOTCH_MAX`."""
+    vertices, triangles = mesh.vertices, mesh.triangles
+    sides, counts = np.unique(sorted_sides(triangles), axis=0, return_counts=True)
+    ends_of: dict[int, list[int]] = {}
+    for a, b in sides[counts == 1].tolist():
+        ends_of.setdefault(a, []).append(b)
+        ends_of.setdefault(b, []).append(a)
+    joined = set(map(tuple, np.sort(mesh.edges, axis=1).tolist()))
+    notches = []
+    for v, ends in ends_of.items():
+        if len(ends) != 2 or tuple(sorted(ends)) in joined:
+            continue
+        a, b = ends
+        fan = sum(_corner_angle(vertices[v], *vertices[[u for u in t if u != v]])
+                  for t in triangles[(triangles == v).any(axis=1)].tolist())
+        notch = _corner_angle(vertices[v], vertices[a], vertices[b])
+        if fan > np.pi and notch < NOTCH_MAX and abs(fan + notch - 2 * np.pi) < NOTCH_TURN:
+            notches.append((notch, v, a, b))
+    return notches
+
+
+def _inside_notch(balls: np.ndarray, notches: np.ndarray, split: np.ndarray, radii: np.ndarray) -> np.ndarray:
+    """Per notch ``(v, a, b)``, whether the split ball ``c`` lies in its wedge -- the angles ``a v c`` and
+    ``c v b`` add up to ``a v b`` within :data:`NOTCH_TURN` -- and farther than a quarter of its radius from
+    ``v``, ``a`` and ``b`` (no sliver)."""
+    inside = np.empty(len(notches), dtype=bool)
+    for j, ((v, a, b), c) in enumerate(zip(notches.tolist(), split.tolist())):
+        at = balls[v]
+        opening = _corner_angle(at, balls[a], balls[b])
+        parts = _corner_angle(at, balls[a], balls[c]) + _corner_angle(at, balls[c], balls[b])
+        apart = np.linalg.norm(balls[[v, a, b]] - balls[c], axis=1).min() > 0.25 * radii[c]
+        inside[j] = apart and abs(parts - opening) < NOTCH_TURN
+    return inside
 
 
 #: An edge that a clean-up step adds or moves must follow the medial axis: every point of it within this fraction

@@ -250,8 +250,8 @@ def skeleton_from_candidates(
                                  samples.points, samples.normals, delta, config.collapse_tubes or SHEET_FLATNESS)
             if not grown:
                 break
-        mesh, _ = _timed(timings, "sheet borders", fill_sheet_notches, mesh, candidates.points, samples.points,
-                         samples.normals, delta, config.collapse_tubes or SHEET_FLATNESS)
+        mesh, _ = _timed(timings, "sheet borders", fill_sheet_notches, mesh, candidates.points,
+                         candidates.radius, samples.points, samples.normals, delta, config.collapse_tubes or SHEET_FLATNESS)
     if config.refine_edges:
         mesh, _ = _timed(timings, "refining", refine_edges, mesh, candidates.points, candidates.radius)
     curve = (_timed(timings, "curve", curve_skeleton, mesh, samples.points, samples.normals, delta,
