@@ -34,6 +34,7 @@ from drskel.skeleton.curves import (
 )
 from drskel.skeleton.extract import extract_skeleton, write_skeleton
 from drskel.skeleton.meshing import SkeletalMesh
+from drskel.skeleton.topology import triangle_sides
 
 SCRIPTS = Path(__file__).resolve().parents[1] / "scripts"
 sys.path.insert(0, str(SCRIPTS))
@@ -385,6 +386,28 @@ def test_a_notch_whose_side_cuts_across_the_border_is_closed_on_a_candidate_betw
     np.testing.assert_array_equal(closed.triangles[-2:], [[1, 7, ball], [2, 7, ball]])
     assert [1, 2] not in closed.edges.tolist()
     assert metrics.betti_numbers(len(closed.vertices), closed.edges, closed.triangles) == (1, 0)
+
+
+def fan_sheet(degrees):
+    """A flat fan of triangles round ball 0 at the origin through balls 1, 2, ... at radius 0.2 and ``degrees``
+    (ascending): the notch between the last ball and the first is left open."""
+    angles = np.radians(np.asarray(degrees, dtype=np.float64))
+    vertices = np.vstack([[0.0, 0.0, 0.0], np.column_stack([0.2 * np.cos(angles), 0.2 * np.sin(angles),
+                                                             np.zeros(len(angles))])])
+    triangles = np.array([(0, k, k + 1) for k in range(1, len(angles))])
+    return SkeletalMesh(vertices, np.full(len(vertices), 0.1), triangle_sides(triangles), triangles)
+
+
+def test_a_crack_in_a_sheets_border_is_not_closed_by_a_sliver():
+    samples, normals = slab_faces()
+    grid = np.linspace(-0.5, 0.5, 41)
+    flat = np.array([[x, y, 0.0] for x in grid for y in grid])
+    radii = np.full(len(flat), 0.1)
+    notch = fan_sheet(np.arange(20.0, 341.0, 40.0))  # a notch of 40 degrees: closed
+    closed, added = fill_sheet_notches(notch, flat, radii, samples, normals, 0.1, 0.75)
+    assert added == 1 and sorted(closed.triangles[-1]) == [0, 1, 9]
+    crack = fan_sheet(list(np.arange(5.0, 326.0, 40.0)) + [355.0])  # border sides 10 degrees apart: left open
+    assert fill_sheet_notches(crack, flat, radii, samples, normals, 0.1, 0.75)[1] == 0
 
 def test_junction_moves_to_where_the_branches_meet():
     # A T (junction at the origin) whose cover put the junction ball 0.06 down the stem; candidates on the axes.

@@ -308,6 +308,10 @@ def extend_sheets(mesh: SkeletalMesh, points, radii, samples, normals, delta: fl
 NOTCH_TURN = np.radians(20.0)
 #: Nor a notch wider than this (radians): nearer a straight border, the triangle would be a sliver along it.
 NOTCH_MAX = np.radians(160.0)
+#: Nor one narrower than this (radians): two border sides along each other are a crack, not a gap in the sheet, and
+#: their triangle a sliver -- on slab49 clean one of 5 degrees lay along a tube leaving the sheet (its centroid
+#: nearer the tube's axis than the sheet).
+NOTCH_MIN = np.radians(20.0)
 #: Rounds of closing (a closed notch may leave one at its far corner).
 NOTCH_ROUNDS = 2
 
@@ -423,7 +427,8 @@ def fill_sheet_notches(mesh: SkeletalMesh, points, radii, samples, normals, delt
 def _border_notches(mesh: SkeletalMesh) -> list[tuple[float, int, int, int]]:
     """The notches of a mesh's sheet borders, as ``(opening angle, v, a, b)``: a border vertex ``v`` with two
     border sides ``v a`` and ``v b``, ``a`` and ``b`` not joined, whose fan turns more than half a turn and, with
-    the notch, a full turn within :data:`NOTCH_TURN`; the notch opens less than :data:`NOTCH_MAX`."""
+    the notch, a full turn within :data:`NOTCH_TURN`; the notch opens between :data:`NOTCH_MIN` and
+    :data:`NOTCH_MAX`."""
     vertices, triangles = mesh.vertices, mesh.triangles
     sides, counts = np.unique(sorted_sides(triangles), axis=0, return_counts=True)
     ends_of: dict[int, list[int]] = {}
@@ -439,7 +444,7 @@ def _border_notches(mesh: SkeletalMesh) -> list[tuple[float, int, int, int]]:
         fan = sum(_corner_angle(vertices[v], *vertices[[u for u in t if u != v]])
                   for t in triangles[(triangles == v).any(axis=1)].tolist())
         notch = _corner_angle(vertices[v], vertices[a], vertices[b])
-        if fan > np.pi and notch < NOTCH_MAX and abs(fan + notch - 2 * np.pi) < NOTCH_TURN:
+        if fan > np.pi and NOTCH_MIN < notch < NOTCH_MAX and abs(fan + notch - 2 * np.pi) < NOTCH_TURN:
             notches.append((notch, v, a, b))
     return notches
 
