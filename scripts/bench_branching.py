@@ -40,8 +40,8 @@ skeleton (``skeleton_curve.ply``, :func:`drskel.skeleton.curves.curve_skeleton`)
 skeleton's branches and end points against the truth's (both counted by
 :func:`drskel.skeleton.curves.graph_counts`: junction clusters and sheets are one node each); and the
 triangles lying on tubes (a triangle whose centroid is nearer a truth edge than any truth triangle), in the
-final skeleton and in the curve skeleton. Seeds 0-4 are the tuning seeds, 5-14, 24-29, 30-35, 36-41, 42-47 and
-48-53 the held-out ones, reported apart (those whose failures a later step was designed on, :data:`SEEN`, apart again);
+final skeleton and in the curve skeleton. Seeds 0-4 are the tuning seeds, 5-14, 24-29, 30-35, 36-41, 42-47,
+48-53 and 54-59 (slabs only) the held-out ones, reported apart (those whose failures a later step was designed on, :data:`SEEN`, apart again);
 the X's of seeds 15, 16, 17, 22 and 23 (six and five arms, which seeds 0-4 lack) were added to the tuning set
 (:data:`EXTRA_TUNING`). Each post-processing time is the skeleton stage's wall time on 1 Dr.Jit thread.
 """
@@ -62,12 +62,12 @@ from drskel.config import SKELETON_PRESETS
 
 FAMILIES = ("Y", "T", "X", "bump", "slab", "loops")
 CONDITIONS = ("clean", "noise", "crop", "sub25")
-TUNING, HELD_OUT = tuple(range(5)), tuple(range(5, 15)) + tuple(range(24, 54))
+TUNING, HELD_OUT = tuple(range(5)), tuple(range(5, 15)) + tuple(range(24, 60))
 #: Six- and five-arm X's added to the tuning set (seeds 0-4 hold only four- and five-arm ones) when the held-out
 #: table showed six-arm junctions split over three or more balls (docs/branching_notes.md, third pass).
 EXTRA_TUNING = {"X": (15, 16, 17, 22, 23)}
 #: Held-out seeds whose failures a later clean-up step was designed on: reported apart from the unseen ones.
-SEEN = tuple(range(5, 15)) + tuple(range(24, 48))
+SEEN = tuple(range(5, 15)) + tuple(range(24, 54))
 COUNT = 10_000
 SHELL = 0.03
 NOISE = 0.01  # x D
