@@ -41,9 +41,9 @@ skeleton's branches and end points against the truth's (both counted by
 :func:`drskel.skeleton.curves.graph_counts`: junction clusters and sheets are one node each); and the
 triangles lying on tubes (a triangle whose centroid is nearer a truth edge than any truth triangle), in the
 final skeleton and in the curve skeleton. Seeds 0-4 are the tuning seeds, 5-14, 24-29, 30-35, 36-41, 42-47,
-48-53 and 54-59 (slabs only) the held-out ones, reported apart (those whose failures a later step was designed on, :data:`SEEN`, apart again);
-the X's of seeds 15, 16, 17, 22 and 23 (six and five arms, which seeds 0-4 lack) were added to the tuning set
-(:data:`EXTRA_TUNING`). Each post-processing time is the skeleton stage's wall time on 1 Dr.Jit thread.
+48-53 and 54-59 (slabs only) the held-out ones, reported apart (those whose failures a later step was designed
+on, :data:`SEEN`, apart again); the X's of seeds 15, 16, 17, 22 and 23 (six and five arms, which seeds 0-4 lack)
+were added to the tuning set (:data:`EXTRA_TUNING`). Each post-processing time is the skeleton stage's wall time on 1 Dr.Jit thread.
 """
 
 from __future__ import annotations
