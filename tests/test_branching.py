@@ -17,6 +17,7 @@ from drskel.skeleton.cleanup import (
     REFINE_GAP,
     _axis_gap,
     _axis_gap_where,
+    _inside_notch,
     _leaves_axis,
     _rewire_junction_edges,
     center_junctions,
@@ -368,26 +369,6 @@ def test_a_sheets_notch_is_closed_where_the_candidates_cover_it():
 
 
 
-def test_a_notch_whose_side_cuts_across_the_border_is_closed_on_a_candidate_between():
-    # The medial sheet's border bends in under the notch's side 1 2 (y = -0.4, x in [-0.2, 0]): its midpoint
-    # is 0.05 (half a radius) from the candidates, so the triangle 1 2 7 would leave the axis.
-    mesh = notched_sheet()
-    samples, normals = slab_faces()
-    grid = np.linspace(-0.5, 0.5, 41)
-    flat = np.array([[x, y, 0.0] for x in grid for y in grid])
-    bent = flat[~((flat[:, 1] < -0.36) & (flat[:, 0] > -0.19) & (flat[:, 0] < -0.01))]
-    closed, added = fill_sheet_notches(mesh, bent, np.full(len(bent), 0.1), samples, normals, 0.1, 0.75)
-    assert added == 2
-    new_ball = closed.vertices[-1]  # a candidate on the bent border, between the side's ends
-    assert np.isclose(np.abs(bent - new_ball).sum(axis=1), 0.0).any()
-    assert np.isclose(new_ball[1], -0.35) and -0.2 < new_ball[0] < 0.0 and closed.radii[-1] == 0.1
-    np.testing.assert_array_equal(closed.vertices[:-1], mesh.vertices)  # no ball moved
-    ball = len(mesh.vertices)
-    np.testing.assert_array_equal(closed.triangles[-2:], [[1, 7, ball], [2, 7, ball]])
-    assert [1, 2] not in closed.edges.tolist()
-    assert metrics.betti_numbers(len(closed.vertices), closed.edges, closed.triangles) == (1, 0)
-
-
 def fan_sheet(degrees):
     """A flat fan of triangles round ball 0 at the origin through balls 1, 2, ... at radius 0.2 and ``degrees``
     (ascending): the notch between the last ball and the first is left open."""
@@ -396,6 +377,31 @@ def fan_sheet(degrees):
                                                              np.zeros(len(angles))])])
     triangles = np.array([(0, k, k + 1) for k in range(1, len(angles))])
     return SkeletalMesh(vertices, np.full(len(vertices), 0.1), triangle_sides(triangles), triangles)
+
+
+def test_a_notch_whose_side_cuts_across_the_border_is_closed_on_a_candidate_between():
+    # A notch of 120 degrees at ball 0 between balls 7 (300 degrees) and 1 (60 degrees); the medial sheet's border
+    # bends in under the side 1 7 (x = 0.1): its midpoint is 0.05 (half a radius) from the candidates, so the
+    # triangle 0 1 7 would leave the axis.
+    mesh = fan_sheet(np.arange(60.0, 301.0, 40.0))
+    samples, normals = slab_faces()
+    grid = np.linspace(-0.5, 0.5, 41)
+    flat = np.array([[x, y, 0.0] for x in grid for y in grid])
+    bent = flat[~((flat[:, 0] > 0.06) & (np.abs(flat[:, 1]) < 0.12))]
+    closed, added = fill_sheet_notches(mesh, bent, np.full(len(bent), 0.1), samples, normals, 0.1, 0.75)
+    assert added == 2
+    new_ball = closed.vertices[-1]  # the candidate in the bend nearest the side's farthest point
+    assert np.isclose(new_ball[0], 0.05) and abs(new_ball[1]) <= 0.025 + 1e-12
+    assert closed.radii[-1] == 0.1
+    np.testing.assert_array_equal(closed.vertices[:-1], mesh.vertices)  # no ball moved
+    assert sorted(closed.triangles[-2:].tolist()) == [[0, 1, 8], [0, 7, 8]]
+    assert [1, 7] not in closed.edges.tolist()
+    assert metrics.betti_numbers(len(closed.vertices), closed.edges, closed.triangles) == (1, 0)
+    # The split ball must lie in the notch's wedge, off its two border sides (else a triangle is a sliver).
+    v, a, b = [0.0, 0.0, 0.0], [0.2, 0.0, 0.0], [0.0, 0.2, 0.0]
+    balls = np.array([v, a, b, [0.1, 0.1, 0.0], [0.1, 0.01, 0.0], [0.1, -0.05, 0.0]])
+    inside = _inside_notch(balls, np.tile([0, 1, 2], (3, 1)), np.array([3, 4, 5]), np.full(6, 0.1))
+    np.testing.assert_array_equal(inside, [True, False, False])  # in it; 0.1 radii off v a; outside
 
 
 def test_a_crack_in_a_sheets_border_is_not_closed_by_a_sliver():

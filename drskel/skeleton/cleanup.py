@@ -451,16 +451,16 @@ def _border_notches(mesh: SkeletalMesh) -> list[tuple[float, int, int, int]]:
 
 def _inside_notch(balls: np.ndarray, notches: np.ndarray, split: np.ndarray, radii: np.ndarray) -> np.ndarray:
     """Per notch ``(v, a, b)``, whether the split ball ``c`` lies in its wedge -- the angles ``a v c`` and
-    ``c v b`` add up to ``a v b`` within :data:`NOTCH_TURN` -- and farther than a quarter of its radius from
-    ``v``, ``a`` and ``b`` (no sliver)."""
-    inside = np.empty(len(notches), dtype=bool)
-    for j, ((v, a, b), c) in enumerate(zip(notches.tolist(), split.tolist())):
-        at = balls[v]
-        opening = _corner_angle(at, balls[a], balls[b])
-        parts = _corner_angle(at, balls[a], balls[c]) + _corner_angle(at, balls[c], balls[b])
-        apart = np.linalg.norm(balls[[v, a, b]] - balls[c], axis=1).min() > 0.25 * radii[c]
-        inside[j] = apart and abs(parts - opening) < NOTCH_TURN
-    return inside
+    ``c v b`` add up to ``a v b`` within :data:`NOTCH_TURN` -- and farther than a quarter of its radius from the
+    border sides ``v a`` and ``v b``: nearer, one of the two triangles is a sliver along that side (slab24
+    clean: 0.08 and 0.16 of a radius, the slivers lying on a tube's root)."""
+    v, a, b = notches.T
+    inside = np.array([abs(_corner_angle(balls[i], balls[j], balls[c]) + _corner_angle(balls[i], balls[c], balls[k])
+                           - _corner_angle(balls[i], balls[j], balls[k])) < NOTCH_TURN
+                       for i, j, k, c in zip(v.tolist(), a.tolist(), b.tolist(), split.tolist())], dtype=bool)
+    apart = np.minimum(segment_point_distance(balls[v], balls[a], balls[split]),
+                       segment_point_distance(balls[v], balls[b], balls[split])) > 0.25 * radii[split]
+    return inside & apart
 
 
 #: An edge that a clean-up step adds or moves must follow the medial axis: every point of it within this fraction
