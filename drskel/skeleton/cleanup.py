@@ -337,8 +337,8 @@ def fill_sheet_notches(mesh: SkeletalMesh, points, radii, samples, normals, delt
       :data:`MEDIAL_GAP`);
     * else by the two triangles ``v a c`` and ``v c b`` on a new ball ``c``, the candidate nearest the side's
       farthest point (its radius the candidate's), when ``c`` lies in the notch's wedge, off its two border
-      sides (:func:`_inside_notch`), ``a c``, ``c b`` and ``v c`` follow the axis and both centroids are near a candidate: the border there bends round the
-      tube's root, and the straight side would cut across it.
+      sides (:func:`_inside_notch`), ``a c``, ``c b`` and ``v c`` follow the axis and both centroids are near a
+      candidate: the border there bends round the tube's root, and the straight side would cut across it.
 
     The narrowest notches go first, a ball in one closed notch a round; :data:`NOTCH_ROUNDS` rounds. No ball
     is moved, and a new ball is a candidate, so the skeleton stays where the candidates are.
