@@ -381,8 +381,14 @@ def run_row(shape: Shape, name: str, fit_config, skeleton_base: dict, fields: Pa
         skeleton_from_candidates,
     )
 
+    from drskel.io.clouds import normalize
+
     row = row_of(shape, name, count)
-    field, normalization, unit_cloud, fit_s, _ = fit(row, fit_config, fields)
+    if all(method.skeleton is None for method in methods):  # Coverage Axis alone: the input, no fit
+        field, fit_s = None, None
+        unit_cloud, normalization = normalize(row.cloud, fit_config.extent)
+    else:
+        field, normalization, unit_cloud, fit_s, _ = fit(row, fit_config, fields)
     diagonal = metrics.bbox_diagonal(row.cloud.points)
     base = {"shape": shape.name, "family": shape.family, "seed": shape.seed, "condition": name,
             "points": len(row.cloud), "fit_s": fit_s, **truth_record(shape)}
