@@ -375,13 +375,12 @@ def run_row(shape: Shape, name: str, fit_config, skeleton_base: dict, fields: Pa
     """Every method on one (shape, condition): CSV records."""
     from drskel.config import skeleton_preset
     from drskel.eval import metrics
+    from drskel.io.clouds import normalize
     from drskel.skeleton.extract import (
         coverage_axis,
         extract_skeleton,
         skeleton_from_candidates,
     )
-
-    from drskel.io.clouds import normalize
 
     row = row_of(shape, name, count)
     if all(method.skeleton is None for method in methods):  # Coverage Axis alone: the input, no fit

@@ -2,7 +2,7 @@
 training (it reads each run's morph.npz and the exact SDFs, nothing of the fit).
 
     PYTHONPATH=. python scripts/bench_morph.py --out out/bench_morph [--pairs translation ellipse ...]
-        [--methods adaptive nise] [--threads 1] [--ends exact] [--evaluate-only]
+        [--methods adaptive nise] [--threads 1] [--preset paper|rigid] [--evaluate-only]
     PYTHONPATH=. python scripts/bench_morph.py --chamfer-floor
 
 Writes ``bench_morph.csv`` (pair, method, metric, value, target, met), ``bench_morph.png`` (V(t)/V* of every
@@ -23,8 +23,11 @@ all of them in ``--pairs`` / ``--methods`` (it trains only what is missing). Met
 * seconds: training wall time (warm start + morph) on this machine;
 * drift_ratio: nise's drift over adaptive's, on the ellipse and on cylinder -> torus (where both ran).
 
-``--ends exact`` trains with exact ends (``MorphConfig.ends``; no warm start, ``pretrain_steps`` unused) into
-folders and labels suffixed ``exact``; such a morph.npz holds both shapes, and the metrics read it alone.
+Every run uses the morph preset ``--preset`` (``drskel.morph.config.MORPH_PRESETS``; default: exact ends, eikonal
+weight 1000) with the bench's schedule; ``--preset paper`` is the reference's model (learned ends), into folders
+and labels suffixed ``paper``. ``--ends`` overrides the preset's ends and suffixes the same way (the earlier
+sessions' ``exact`` runs: ``--preset paper --ends exact`` was their ``--ends exact``). With exact ends (no warm
+start, ``pretrain_steps`` unused) a morph.npz holds both shapes, and the metrics read it alone.
 """
 
 from __future__ import annotations
@@ -233,8 +236,11 @@ def main(argv=None) -> int:
                         help="override MorphConfig fields of every run (e.g. lse_ramp=600); the runs' folders and "
                         "labels get --tag")
     parser.add_argument("--tag", default="", help="suffix of the runs' folders and method labels")
-    parser.add_argument("--ends", choices=("learned", "exact"), default="learned",
-                        help="MorphConfig.ends of every run; exact: the folders and labels get the suffix 'exact'")
+    parser.add_argument("--preset", default="default", help="MORPH_PRESETS entry of every run (default, paper, "
+                        "rigid); another than default suffixes the runs' folders and labels with its name")
+    parser.add_argument("--ends", choices=("learned", "exact"), default=None,
+                        help="MorphConfig.ends of every run (default: the preset's); given, it suffixes the runs' "
+                        "folders and labels (the earlier runs' 'exact' folders)")
     parser.add_argument("--evaluate-only", action="store_true",
                         help="evaluate the runs already in --out (training only the missing ones)")
     parser.add_argument("--step-ratio", type=Path, default=None, metavar="PYTHON",
@@ -249,8 +255,11 @@ def main(argv=None) -> int:
         return 0
 
     from drskel.morph.api import morph
-    from drskel.morph.config import MorphConfig
+    from drskel.morph.config import MORPH_PRESETS, MorphConfig, morph_preset
     from drskel.runtime import backend
+
+    if args.preset not in MORPH_PRESETS:
+        parser.error(f"--preset: expected one of {', '.join(MORPH_PRESETS)}, got {args.preset!r}")
 
     backend.init("llvm", args.threads)
     args.out.mkdir(parents=True, exist_ok=True)
@@ -276,9 +285,10 @@ def main(argv=None) -> int:
         kind = fields[name] if isinstance(fields[name], type) else {"int": int, "float": float, "bool": bool,
                                                                     "str": str}[str(fields[name])]
         overrides[name] = value.lower() in ("1", "true") if kind is bool else kind(value)
-    if args.ends == "exact":
-        overrides["ends"] = "exact"
-    suffix = " ".join(part for part in ("exact" if args.ends == "exact" else "", args.tag) if part)
+    if args.ends is not None:
+        overrides["ends"] = args.ends
+    preset_label = "" if args.preset == "default" else args.preset
+    suffix = " ".join(part for part in (preset_label, args.ends or "", args.tag) if part)
     tag = "_" + suffix.replace(" ", "_") if suffix else ""
     label_suffix = f" {suffix}" if suffix else ""
     rows, curves = [], {}
@@ -292,7 +302,8 @@ def main(argv=None) -> int:
                 settings["steps"] = args.steps
             settings.update(overrides)
             tic = time.perf_counter()
-            morph(g0, g1, run, MorphConfig(method=method, seed=seed, **settings), frames=11, skeletons=True)
+            morph(g0, g1, run, morph_preset(args.preset, method=method, seed=seed, **settings), frames=11,
+                  skeletons=True)
             print(f"{pair} {label}: trained and written in {time.perf_counter() - tic:.0f} s", flush=True)
         metrics = evaluate(run, g0, g1, pair, method)
         curves[(pair, label)] = metrics.pop("_volumes")
@@ -324,12 +335,13 @@ def main(argv=None) -> int:
 
 
 def our_step_seconds(steps: int = 40) -> float:
-    """Median wall seconds of our adaptive 2D step at the bench's sizes (after a warm-up: kernels compiled)."""
-    from drskel.morph.config import MorphConfig
+    """Median wall seconds of our adaptive 2D step at the bench's sizes (after a warm-up: kernels compiled), on the
+    reference's model (the ``paper`` preset: learned ends, the loss that scripts/torch_morph_step.py builds)."""
+    from drskel.morph.config import morph_preset
     from drskel.morph.fit import fit_morph
 
     stamps = []
-    config = MorphConfig(**{**BENCH_2D, "pretrain_steps": 0, "steps": steps})
+    config = morph_preset("paper", **{**BENCH_2D, "pretrain_steps": 0, "steps": steps})
     fit_morph(builtin("disk"), builtin("disk-right"), config, callback=lambda step, row: stamps.append(time.perf_counter()))
     gaps = sorted(np.diff(stamps)[5:])
     return float(gaps[len(gaps) // 2])

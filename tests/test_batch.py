@@ -357,17 +357,23 @@ def test_morph_task_runs_each_pair_and_reports_its_drift(tmp_path):
         batch.run_batch(["disk0", "ellipse"], out, task="morph", skeleton={"samples": 10}, progress=None)
     with pytest.raises(InputError, match="morph options"):
         batch.run_batch(["disk0", "ellipse"], out, task="morph", morph={"stepz": 10}, progress=None)
+    with pytest.raises(InputError, match="preset: expected one of"):
+        batch.run_batch(["disk0", "ellipse"], out, task="morph", morph_preset="magic", progress=None)
+    with pytest.raises(InputError, match="--morph-preset paper: not used by --task fit"):
+        batch.run_batch(["disk0"], out, morph_preset="paper", progress=None)
 
 
 def test_morph_task_command_line(tmp_path):
     pairs = tmp_path / "pairs.csv"
     pairs.write_text("disk0,ellipse\n")
-    flags = [f"--morph-{k.replace('_', '-')}={v}" for k, v in TINY_MORPH.items()]
+    flags = [f"--morph-{k.replace('_', '-')}={v}" for k, v in TINY_MORPH.items()] + ["--morph-preset", "paper"]
     done = subprocess.run(batch_command("--task", "morph", "--pairs", str(pairs), "--frames", "2", "--out",
                                         str(tmp_path / "out"), "--workers", "1", "--dashboard", "", *flags),
                           env=child_env(), capture_output=True, text=True, timeout=600)
     assert done.returncode == 0, done.stderr
     assert "1 shapes" in done.stdout and (tmp_path / "out" / "disk0-to-ellipse" / "morph.npz").is_file()
+    config = json.loads((tmp_path / "out" / "disk0-to-ellipse" / "config.json").read_text())
+    assert config["morph"]["ends"] == "learned" and config["morph"]["w_eikonal"] == 1.0  # the paper preset
     missing = subprocess.run(batch_command("--task", "morph", "--out", str(tmp_path / "o2")), env=child_env(),
                              capture_output=True, text=True, timeout=120)
     assert missing.returncode == 2 and "at least one INPUT" in missing.stderr

@@ -12,7 +12,7 @@ import pytest
 
 from drskel.errors import InputError
 from drskel.morph import losses, shapes
-from drskel.morph.config import MorphConfig
+from drskel.morph.config import MORPH_PRESETS, MorphConfig, morph_preset
 from drskel.morph.fit import Batch, match_volumes, morph_loss
 from drskel.morph.model import (
     EndsJet,
@@ -197,7 +197,7 @@ def test_parameter_gradient_of_each_loss_term(method, dim, ends):
 
 
 def test_level_set_weight_ramp_and_its_parameter_gradient():
-    config = MorphConfig(lse_ramp=100, lse_ramp_start=1e-2)
+    config = MorphConfig(ends="learned", lse_ramp=100, lse_ramp_start=1e-2)  # batch64's end points: learned ends
     weights = [config.lse_weight(k) for k in (0, 50, 100, 500)]
     assert np.allclose(weights, [1e3, 1e4, 1e5, 1e5], rtol=1e-12)
     assert MorphConfig().lse_weight(0) == MorphConfig().w_lse
@@ -228,7 +228,7 @@ def test_level_set_weight_ramp_and_its_parameter_gradient():
 
 
 def test_killing_term_is_built_from_killing_from_on():
-    config = MorphConfig(w_killing=1.0, killing_from=10)
+    config = MorphConfig(ends="learned", w_killing=1.0, killing_from=10)
     assert [config.killing_on(k) for k in (None, 9, 10)] == [True, False, True]
     assert not MorphConfig().killing_on(None)
     with pytest.raises(InputError, match="killing_from"):
@@ -554,6 +554,7 @@ def test_bad_shapes_exit_2_with_one_message(tmp_path, args, message):
     (["disk", "disk", "--frames", "1"], "frames"),
     (["disk", "disk", "--method", "magic"], "invalid choice"),
     (["disk", "disk", "--ends", "magic"], "invalid choice"),
+    (["disk", "disk", "--preset", "magic"], "invalid choice"),
     (["disk", "disk", "--steps", "0"], "steps"),
     (["disk", "disk", "--method", "nise", "--w-killing", "1"], "w_killing"),
     (["disk"], "both SOURCE and TARGET"),
@@ -577,6 +578,21 @@ def test_warmup_ramps_the_cosine_rate_linearly():
     assert ramped[10:] == plain[10:] and plain[0] == 1e-3 and plain[-1] == 1e-5
     with pytest.raises(InputError, match="warmup"):
         MorphConfig(warmup=-1)
+
+
+def test_presets_override_the_defaults_and_the_options_override_the_presets():
+    """default: exact ends, eikonal 1000; paper: the reference's model and weights [VPM]; rigid: with the Killing
+    term. An option given with a preset wins over it."""
+    assert morph_preset() == MorphConfig() and MORPH_PRESETS["default"] == {}
+    default, paper, rigid = (morph_preset(name) for name in ("default", "paper", "rigid"))
+    assert (default.ends, default.w_eikonal, default.w_killing) == ("exact", 1000.0, 0.0)
+    assert (paper.ends, paper.w_lse, paper.w_dirichlet, paper.w_neumann, paper.w_eikonal) == ("learned", 1e5, 1e4, 10.0, 1.0)
+    assert (rigid.ends, rigid.w_eikonal, rigid.w_killing) == ("exact", 1000.0, 300.0)
+    assert morph_preset("paper", w_eikonal=5.0).w_eikonal == 5.0
+    with pytest.raises(InputError, match="preset: expected one of default, paper, rigid"):
+        morph_preset("magic")
+    with pytest.raises(InputError, match="morph options"):
+        morph_preset("paper", no_such_field=1)
 
 
 def tiny_config(**overrides):
@@ -608,7 +624,7 @@ def test_interrupted_morph_resumes_to_the_same_weights(stop_at, ends):
 
 
 def test_short_morph_of_a_translated_disk_keeps_its_area():
-    """500 steps (~15 s on one loaded core): a disk of radius 0.3 translated by 0.2 keeps its area within 3 % at
+    """The reference's model (learned ends), 500 steps (~15 s on one loaded core): a disk of radius 0.3 translated by 0.2 keeps its area within 3 % at
     every frame (measured 0.988-0.996 of the exact area); the benchmark's full schedule reaches the issue's
     targets on the 0.8 translation (docs/morph.md)."""
     from drskel.fields.analytic import Sphere
@@ -618,8 +634,8 @@ def test_short_morph_of_a_translated_disk_keeps_its_area():
     area = np.pi * 0.09
     a = AnalyticTarget(Sphere((-0.1, 0.0), 0.3), "a", area)
     b = AnalyticTarget(Sphere((0.1, 0.0), 0.3), "b", area)
-    config = MorphConfig(width=64, velocity_width=32, velocity_depth=2, batch=512, batch_ends=128, batch_surface=128,
-                         pretrain_steps=150, steps=500, lr=5e-4, lr_final=5e-5)
+    config = morph_preset("paper", width=64, velocity_width=32, velocity_depth=2, batch=512, batch_ends=128,
+                          batch_surface=128, pretrain_steps=150, steps=500, lr=5e-4, lr_final=5e-5)
     result = morph(a, b, None, config, frames=5, skeletons=False)
     ratios = result.volumes / area
     assert np.all(np.abs(ratios - 1) <= 0.03), ratios

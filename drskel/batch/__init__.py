@@ -248,8 +248,10 @@ class Request:
     fit, skeleton : dict
         :class:`~drskel.config.FitConfig` and :class:`~drskel.config.SkeletonConfig` field overrides
         over that preset (what ``drskel.fit``'s options set; ``skeleton`` also of ``--task skeleton``).
+    morph_preset : str
+        ``--task morph``: the named preset of :data:`drskel.morph.config.MORPH_PRESETS`.
     morph : dict
-        :class:`~drskel.morph.config.MorphConfig` field overrides (``--task morph``).
+        :class:`~drskel.morph.config.MorphConfig` field overrides over that preset (``--task morph``).
     frames : int
         ``--task morph``: frames from t = 0 to 1.
     outline : OutlineConfig
@@ -275,6 +277,7 @@ class Request:
     threads: int = 1
     morph: dict = dataclasses.field(default_factory=dict)
     frames: int = 11
+    morph_preset: str = "default"
 
     def check(self) -> None:
         """Raise :class:`InputError` now for settings that would fail on every shape."""
@@ -288,6 +291,9 @@ class Request:
                 prefix = "--" if group == "fit" else f"--{group}-"
                 options = ", ".join(prefix + name.replace("_", "-") for name in getattr(self, group))
                 raise InputError(f"{options}: not used by --task {self.task} (they apply to --task {tasks})")
+        if self.morph_preset != "default" and self.task != "morph":
+            raise InputError(f"--morph-preset {self.morph_preset}: not used by --task {self.task} (it applies to "
+                             "--task morph)")
         if self.task == "morph":
             self.morph_config()
             if not isinstance(self.frames, int) or self.frames < 2:
@@ -298,12 +304,9 @@ class Request:
 
     def morph_config(self):
         """The :class:`~drskel.morph.config.MorphConfig` of ``--task morph``."""
-        from drskel.morph.config import MorphConfig
+        from drskel.morph.config import morph_preset
 
-        try:
-            return MorphConfig(**self.morph)
-        except TypeError as error:
-            raise InputError(f"morph options: {error}") from None
+        return morph_preset(self.morph_preset, **self.morph)
 
     def configs(self, dim: int):
         """``(preset name, FitConfig, SkeletonConfig)`` of a shape of dimension ``dim``."""
@@ -833,6 +836,7 @@ def run_batch(
     task: str = "fit",
     morph: dict | None = None,
     frames: int = 11,
+    morph_preset: str = "default",
     pairs: str | os.PathLike = "chain",
     backend: str = "llvm",
     threads: int = 1,
@@ -852,10 +856,10 @@ def run_batch(
         names for ``task="morph"``, paired by ``pairs`` (:func:`morph_pairs`; may be empty with a CSV of pairs).
     out_dir : path
         ``<out_dir>/<name>/`` per shape, ``batch.csv``, ``index.html`` and ``errors/``.
-    preset, fit, skeleton, outline, fit_only, slices, render, task, morph, frames, backend, threads
+    preset, fit, skeleton, outline, fit_only, slices, render, task, morph, frames, morph_preset, backend, threads
         What each shape gets (:class:`Request`); ``fit`` and ``skeleton`` are field overrides over the
         preset (the default preset of each shape's dimension when ``preset`` is None), ``morph`` over
-        :class:`~drskel.morph.config.MorphConfig`.
+        the morph preset ``morph_preset`` (:data:`~drskel.morph.config.MORPH_PRESETS`).
     pairs : str or path
         ``task="morph"``: ``chain``, ``first`` or a CSV file of pairs (:func:`morph_pairs`).
     scheduler : str or path, optional
@@ -874,7 +878,7 @@ def run_batch(
     inputs that match nothing and settings that are invalid for every shape.
     """
     request = Request(task, preset, dict(fit or {}), dict(skeleton or {}), outline or OutlineConfig(), fit_only,
-                      slices, render, backend, threads, dict(morph or {}), frames)
+                      slices, render, backend, threads, dict(morph or {}), frames, morph_preset)
     request.check()
     from_csv = task == "morph" and os.fspath(pairs) not in PAIRINGS
     specs = expand_inputs(inputs, task) if inputs or not from_csv else []

@@ -26,7 +26,7 @@ from drskel.config import (
     add_arguments,
     overrides_from,
 )
-from drskel.morph.config import MorphConfig
+from drskel.morph.config import MORPH_PRESETS, MorphConfig
 
 log = logging.getLogger("drskel.batch")
 
@@ -70,6 +70,9 @@ def build_parser() -> argparse.ArgumentParser:
                         help="address of the local cluster's Dask dashboard ('' for none; default :8787)")
     add_run_arguments(parser)
     add_arguments(parser, MorphConfig, "morph (--task morph)", prefix="morph-")
+    parser.add_argument("--morph-preset", choices=tuple(MORPH_PRESETS), default="default",
+                        help="--task morph: the named morph settings the --morph-* options override (" +
+                        ", ".join(MORPH_PRESETS) + "; default: default)")
     _set_default(parser, "threads", 1, "Dr.Jit threads of each worker (default: 1)")
     _set_default(parser, "backend", "llvm", "Dr.Jit backend of each worker (default: llvm; auto: CUDA if present)")
     _set_default(parser, "log_level", "WARNING", "log level of this process (each shape's log is in its log.txt)")
@@ -93,7 +96,8 @@ def main(argv: list[str] | None = None) -> int:
             args.inputs, args.out, preset=args.preset, fit=overrides_from(args, FitConfig),
             skeleton=overrides_from(args, SkeletonConfig, prefix="skeleton_"), outline=outline,
             fit_only=args.fit_only, slices=args.slices, render=args.render, task=args.task,
-            morph=overrides_from(args, MorphConfig, prefix="morph_"), frames=args.frames, pairs=args.pairs,
+            morph=overrides_from(args, MorphConfig, prefix="morph_"), frames=args.frames,
+            morph_preset=args.morph_preset, pairs=args.pairs,
             backend=args.backend,
             threads=args.threads, scheduler=args.scheduler, workers=args.workers, dashboard=args.dashboard or None,
         )

@@ -16,7 +16,7 @@ from pathlib import Path
 
 from drskel.cli.common import refuse, user_errors
 from drskel.config import add_arguments, add_runtime_arguments, overrides_from, start
-from drskel.morph.config import MorphConfig
+from drskel.morph.config import MORPH_PRESETS, MorphConfig
 
 log = logging.getLogger("drskel.morph")
 
@@ -40,6 +40,10 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--resume", type=Path, default=None, help="checkpoint.npz of an interrupted run")
     parser.add_argument("--no-skeletons", dest="skeletons", action="store_false", help="skip the frames' skeletons")
     parser.add_argument("--no-render", dest="render", action="store_false", help="skip the 3D film strip and GIF")
+    parser.add_argument("--preset", choices=tuple(MORPH_PRESETS), default="default",
+                        help="named settings that the options below override: default (exact ends, eikonal weight "
+                        "1000), paper (the reference's: learned ends, its weights), rigid (default plus the "
+                        "velocity's Killing energy, for translations and rotations); docs/morph.md")
     add_runtime_arguments(parser)
     add_arguments(parser, MorphConfig, "morph")
     return parser
@@ -52,13 +56,14 @@ def main(argv: list[str] | None = None) -> int:
         parser.error("give both SOURCE and TARGET, or neither (the built-in demo)")
     from drskel.errors import InputError
     from drskel.morph.api import DEMO, morph
+    from drskel.morph.config import morph_preset
     from drskel.nn.loop import Checkpoint, Progress
 
     demo = args.source is None
     source, target = (DEMO if demo else (args.source, args.target))
     try:
         overrides = overrides_from(args, MorphConfig)
-        config = MorphConfig(**({**DEMO_SETTINGS, **overrides} if demo else overrides))
+        config = morph_preset(args.preset, **({**DEMO_SETTINGS, **overrides} if demo else overrides))
         if args.frames < 2:
             raise InputError(f"--frames: expected at least 2, got {args.frames}")
         out = args.out if args.out is not None else Path("out") / f"morph_{Path(str(source)).stem}_{Path(str(target)).stem}"

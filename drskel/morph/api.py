@@ -147,6 +147,8 @@ def morph(source=DEMO[0], target=DEMO[1], out: str | Path | None = None, config:
         The output folder, written atomically (built in a temp folder beside it, then moved into place); on
         an interruption only ``out/checkpoint.npz`` is written.
     config : MorphConfig
+        The settings; a named preset with overrides: :func:`drskel.morph.config.morph_preset` (``"paper"``: the
+        reference's model, ``"rigid"``: for translations and rotations).
     frames : int
         Number of frames (times 0 .. 1).
     callback, pretrain_callback : callable, optional

@@ -36,10 +36,10 @@ class MorphConfig:
         choices=METHODS,
     )
     ends: str = option(
-        "learned",
-        "learned = f is the space-time SIREN, fitted to g0 and g1 at t = 0, 1 (Dirichlet + Neumann, after the warm "
-        "start) [VPM]; exact = f(x, t) = (1 - t) g0(x) + t g1(x) + t (1 - t) h(x, t) with h the SIREN, starting at "
-        "h = 0: f(., 0) = g0 and f(., 1) = g1 by construction, no end terms, no warm start (measurements: "
+        "exact",
+        "exact = f(x, t) = (1 - t) g0(x) + t g1(x) + t (1 - t) h(x, t) with h the SIREN, starting at h = 0: f(., 0) = "
+        "g0 and f(., 1) = g1 by construction, no end terms, no warm start; learned = f is the space-time SIREN, "
+        "fitted to g0 and g1 at t = 0, 1 (Dirichlet + Neumann, after the warm start) [VPM] (measurements: "
         "docs/morph.md)",
         choices=ENDS,
     )
@@ -68,7 +68,9 @@ class MorphConfig:
     w_lse: float = option(1e5, "weight of mean (d_t f + <grad f, V>)^2 over space-time [VPM]")
     w_dirichlet: float = option(1e4, "weight of mean (f - g_i)^2 at t = i, box and surface points [VPM]")
     w_neumann: float = option(10.0, "weight of mean 1 - cos(grad f, grad g_i) at t = i [VPM]")
-    w_eikonal: float = option(1.0, "weight of mean (|grad f| - 1)^2 over space-time [VPM]")
+    w_eikonal: float = option(
+        1000.0, "weight of mean (|grad f| - 1)^2 over space-time [VPM: 1, with learned ends]; 1000 keeps f a distance "
+        "in between, which the blend of two distances is not (measurements: docs/morph.md)")
     lse_ramp: int = option(
         0, "continuation of the level-set term: its weight grows geometrically from lse_ramp_start x w_lse at the "
         "morph's first step to w_lse at this step, and stays there (0: none, the full weight from the start); "
@@ -148,3 +150,24 @@ class MorphConfig:
         if self.w_killing > 0 and self.method == "nise":
             raise InputError("w_killing: nise's velocity is not a network (its Jacobian needs the Hessian of f); use "
                              "w_killing 0 with nise, or a velocity network (adaptive, divfree, free)")
+
+
+#: Named settings over :class:`MorphConfig`'s defaults (``--preset``; why each: docs/morph.md, "The presets").
+MORPH_PRESETS: dict[str, dict] = {
+    # exact ends, eikonal weight 1000: the field defaults
+    "default": {},
+    # the reference's model: learned ends after a warm start, its loss weights 1e5 / 1e4 / 10 / 1 [VPM]
+    "paper": dict(ends="learned", w_eikonal=1.0),
+    # near-rigid motions (a translation, a rotation): the velocity's Killing energy keeps the shape rigid in between
+    "rigid": dict(w_killing=300.0),
+}
+
+
+def morph_preset(name: str = "default", **overrides) -> MorphConfig:
+    """The named preset of :data:`MORPH_PRESETS` with :class:`MorphConfig` field overrides."""
+    if name not in MORPH_PRESETS:
+        raise InputError(f"preset: expected one of {', '.join(MORPH_PRESETS)}, got {name!r}")
+    try:
+        return MorphConfig(**{**MORPH_PRESETS[name], **overrides})
+    except TypeError as error:  # an unknown field name
+        raise InputError(f"morph options: {error}") from None
