@@ -71,7 +71,7 @@ def build_parser() -> argparse.ArgumentParser:
     add_run_arguments(parser)
     add_arguments(parser, MorphConfig, "morph (--task morph)", prefix="morph-")
     parser.add_argument("--morph-preset", choices=tuple(MORPH_PRESETS), default="default",
-                        help="--task morph: the named morph settings the --morph-* options override (" +
+                        help="--task morph: the named morph settings that the other morph options override (" +
                         ", ".join(MORPH_PRESETS) + "; default: default)")
     _set_default(parser, "threads", 1, "Dr.Jit threads of each worker (default: 1)")
     _set_default(parser, "backend", "llvm", "Dr.Jit backend of each worker (default: llvm; auto: CUDA if present)")

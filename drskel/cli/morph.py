@@ -43,7 +43,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--preset", choices=tuple(MORPH_PRESETS), default="default",
                         help="named settings that the options below override: default (exact ends, eikonal weight "
                         "1000), paper (the reference's: learned ends, its weights), rigid (default plus the "
-                        "velocity's Killing energy, for translations and rotations); docs/morph.md")
+                        "velocity's Killing energy, which keeps a translated shape rigid half-way); docs/morph.md")
     add_runtime_arguments(parser)
     add_arguments(parser, MorphConfig, "morph")
     return parser

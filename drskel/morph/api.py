@@ -148,7 +148,7 @@ def morph(source=DEMO[0], target=DEMO[1], out: str | Path | None = None, config:
         an interruption only ``out/checkpoint.npz`` is written.
     config : MorphConfig
         The settings; a named preset with overrides: :func:`drskel.morph.config.morph_preset` (``"paper"``: the
-        reference's model, ``"rigid"``: for translations and rotations).
+        reference's model, ``"rigid"``: for translations).
     frames : int
         Number of frames (times 0 .. 1).
     callback, pretrain_callback : callable, optional

@@ -158,7 +158,8 @@ MORPH_PRESETS: dict[str, dict] = {
     "default": {},
     # the reference's model: learned ends after a warm start, its loss weights 1e5 / 1e4 / 10 / 1 [VPM]
     "paper": dict(ends="learned", w_eikonal=1.0),
-    # near-rigid motions (a translation, a rotation): the velocity's Killing energy keeps the shape rigid in between
+    # a translation: the velocity's Killing energy keeps the shape rigid in between (on a rotation the default
+    # already meets every target, and this term costs it level-set residual: docs/morph.md)
     "rigid": dict(w_killing=300.0),
 }
 
