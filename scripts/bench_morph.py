@@ -47,6 +47,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+from drskel.morph.config import MORPH_PRESETS  # noqa: E402
 from drskel.morph.shapes import Polygon, builtin, grid_points, projected, surface_points  # noqa: E402
 
 #: The bench's schedule (2D): see docs/morph.md for how it was chosen.
@@ -236,8 +237,9 @@ def main(argv=None) -> int:
                         help="override MorphConfig fields of every run (e.g. lse_ramp=600); the runs' folders and "
                         "labels get --tag")
     parser.add_argument("--tag", default="", help="suffix of the runs' folders and method labels")
-    parser.add_argument("--preset", default="default", help="MORPH_PRESETS entry of every run (default, paper, "
-                        "rigid); another than default suffixes the runs' folders and labels with its name")
+    parser.add_argument("--preset", choices=tuple(MORPH_PRESETS), default="default",
+                        help="MORPH_PRESETS entry of every run; another than default suffixes the runs' folders and "
+                        "labels with its name")
     parser.add_argument("--ends", choices=("learned", "exact"), default=None,
                         help="MorphConfig.ends of every run (default: the preset's); given, it suffixes the runs' "
                         "folders and labels (the earlier runs' 'exact' folders)")
@@ -255,11 +257,8 @@ def main(argv=None) -> int:
         return 0
 
     from drskel.morph.api import morph
-    from drskel.morph.config import MORPH_PRESETS, MorphConfig, morph_preset
+    from drskel.morph.config import MorphConfig, morph_preset
     from drskel.runtime import backend
-
-    if args.preset not in MORPH_PRESETS:
-        parser.error(f"--preset: expected one of {', '.join(MORPH_PRESETS)}, got {args.preset!r}")
 
     backend.init("llvm", args.threads)
     args.out.mkdir(parents=True, exist_ok=True)
