@@ -11,7 +11,9 @@ imports, backend start and data creation). Ratios > 1 mean drskel is faster / sm
 
 Each drskel row also prints the step's GEMM rate (the step's GEMM work, counted on the row's ``blas`` run, per
 second of the row's step) and its fraction of the machine's large-square sgemm rate (numpy's BLAS on 2048^2, same
-thread count). ``--gemm`` lists who runs the core's GEMMs (:mod:`drskel.nn.gemm`), each in the same run: ``auto``
+thread count). With ``--profile`` the ``blas`` rows also print the products' own rate inside the step (their GEMM
+work per second of BLAS region): the ceiling of that fraction, reached only by a step with no time outside them.
+``--gemm`` lists who runs the core's GEMMs (:mod:`drskel.nn.gemm`), each in the same run: ``auto``
 (drskel's default, by product size), ``blas``, ``drjit``. Unset OPENBLAS_CORETYPE and OPENBLAS_L2_SIZE in this
 command's environment (they may be set on these machines and slow numpy's BLAS).
 
@@ -229,6 +231,10 @@ def main() -> int:
                     rest = ours["ms_per_step"] - ours["kernel_ms"] - ours["blas_ms"]
                     print(f"{'':>17} | kernels {ours['kernel_ms']:.1f} ms, BLAS {ours['blas_ms']:.1f} ms, rest {rest:.1f} ms "
                           "(medians; profiled)", flush=True)
+                    if gemm == "blas":  # every product on BLAS: their own rate bounds the step's, whatever the kernels
+                        alone = step_gflop / (ours["blas_ms"] / 1e3)
+                        print(f"{'':>17} | the products alone: {alone:.1f} GFLOP/s, {alone / peaks[threads]:.0%} of the "
+                              "peak (the most the step could reach with no time outside them)", flush=True)
     return 0
 
 
