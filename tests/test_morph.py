@@ -601,13 +601,14 @@ def tiny_config(**overrides):
     return MorphConfig(**{**settings, **overrides})
 
 
-@pytest.mark.parametrize("stop_at,ends", [("pretrain", "learned"), ("morph", "learned"), ("morph", "exact")])
-def test_interrupted_morph_resumes_to_the_same_weights(stop_at, ends):
+@pytest.mark.parametrize("stop_at,ends,band", [("pretrain", "learned", 0.0), ("morph", "learned", 0.0),
+                                               ("morph", "exact", 0.0), ("morph", "exact", 0.5)])
+def test_interrupted_morph_resumes_to_the_same_weights(stop_at, ends, band):
     import threading
 
     from drskel.morph.api import morph
 
-    config = tiny_config(ends=ends)
+    config = tiny_config(ends=ends, band_fraction=band)
     whole = morph("disk", "disk-right", None, config, frames=2, skeletons=False)
     stop = threading.Event()
 
@@ -676,3 +677,34 @@ def test_shapes_resolve_from_names_fields_and_files(tmp_path):
     assert u.shape == (3,) and grad.shape == (3, 2)
     with pytest.raises(InputError, match="not a built-in shape"):
         resolve_shape(tmp_path / "missing.ply")
+
+
+def test_band_points_are_the_candidates_nearest_the_zero_set_with_their_targets():
+    from drskel.morph.fit import (
+        band_count,
+        draw_band,
+        draw_batch,
+        make_pools,
+        pool_rows,
+    )
+
+    g0, g1 = shapes.builtin("disk"), shapes.builtin("disk-right")
+    config = tiny_config(ends="exact", band_fraction=0.25, band_candidates=4)
+    pools = make_pools(g0, g1, config, size=4096)
+
+    def f_at(rows, t):  # the blend of the two distances: f with h = 0
+        return (1 - t) * pool_rows(pools, rows, 0) + t * pool_rows(pools, rows, 1)
+
+    band = draw_band(pools, config, np.random.default_rng(3), f_at)
+    rng = np.random.default_rng(3)  # the same candidates, drawn again
+    rows = rng.integers(0, len(pools.box) + len(pools.near), band_count(config) * 4)
+    t = rng.uniform(0.0, 1.0, len(rows))
+    everyone = np.sort(np.abs(f_at(rows, t)))
+    assert len(band[0]) == band_count(config) == 64
+    assert np.abs(f_at(*band)).max() == everyone[63] < everyone[64]
+    batch = draw_batch(pools, config, np.random.default_rng(4), False, band)
+    x = batch.x.numpy()
+    assert x.shape == (config.batch, 2) and batch.t.shape == (config.batch,)
+    assert np.array_equal(x[-64:], pool_rows(pools, band[0]).astype(np.float32))
+    assert np.allclose(batch.g0.numpy(), g0.values(x.astype(np.float64))[0], atol=1e-5)
+    assert np.allclose(batch.g1.numpy(), g1.values(x.astype(np.float64))[0], atol=1e-5)

@@ -42,7 +42,8 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--no-render", dest="render", action="store_false", help="skip the 3D film strip and GIF")
     parser.add_argument("--preset", choices=tuple(MORPH_PRESETS), default="default",
                         help="named settings that the options below override: default (exact ends, eikonal weight "
-                        "1000), paper (the reference's: learned ends, its weights), rigid (default plus the "
+                        "1000, half the space-time points near the moving zero set), paper (the reference's: learned "
+                        "ends, its weights and samples), rigid (default plus the "
                         "velocity's Killing energy, which keeps a translated shape rigid half-way); docs/morph.md")
     add_runtime_arguments(parser)
     add_arguments(parser, MorphConfig, "morph")

@@ -61,6 +61,11 @@ class MorphConfig:
     shell: float = option(0.1, "space-time points fill the box [-1 - shell, 1 + shell]^d")
     near_fraction: float = option(0.5, "fraction of the space-time points drawn near S0 or S1 (Gaussian offsets)")
     near_sigma: float = option(0.1, "standard deviation of those offsets")
+    band_fraction: float = option(
+        0.5, "fraction of the space-time points chosen near the moving zero set, where the residuals are measured: "
+        "each step draws band_candidates times as many points (box and near S0/S1, t uniform), evaluates f there "
+        "with the current weights and keeps those where |f| is smallest (0: none, the reference's sampling)")
+    band_candidates: int = option(4, "candidates drawn per point kept near the zero set (band_fraction)")
     ends_near_fraction: float = option(
         0.5, "fraction of the Dirichlet/Neumann box points at t = 0 and 1 drawn near S_i (the same offsets; 0: "
         "uniform in the box, the reference's; why 0.5: docs/morph.md)")
@@ -129,14 +134,14 @@ class MorphConfig:
         if self.ends not in ENDS:
             raise InputError(f"ends: expected one of {', '.join(ENDS)}, got {self.ends!r}")
         for name in ("width", "depth", "velocity_width", "velocity_depth", "batch", "batch_ends", "batch_surface",
-                     "steps"):
+                     "steps", "band_candidates"):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or value < 1:
                 raise InputError(f"{name}: expected a positive integer, got {value!r}")
         if self.pretrain_steps < 0 or self.warmup < 0 or self.lse_ramp < 0 or self.killing_from < 0:
             raise InputError(f"pretrain_steps, warmup, lse_ramp, killing_from: expected >= 0, got "
                              f"{self.pretrain_steps}, {self.warmup}, {self.lse_ramp}, {self.killing_from}")
-        for name in ("near_fraction", "ends_near_fraction"):
+        for name in ("near_fraction", "ends_near_fraction", "band_fraction"):
             if not 0.0 <= getattr(self, name) <= 1.0:
                 raise InputError(f"{name}: expected a value in [0, 1], got {getattr(self, name)}")
         for name in ("lr", "lr_final", "pretrain_lr", "pretrain_lr_final", "velocity_lr_factor", "omega0",
@@ -154,10 +159,11 @@ class MorphConfig:
 
 #: Named settings over :class:`MorphConfig`'s defaults (``--preset``; why each: docs/morph.md, "The presets").
 MORPH_PRESETS: dict[str, dict] = {
-    # exact ends, eikonal weight 1000: the field defaults
+    # exact ends, eikonal weight 1000, half the space-time points near the moving zero set: the field defaults
     "default": {},
-    # the reference's model: learned ends after a warm start, its loss weights 1e5 / 1e4 / 10 / 1 [VPM]
-    "paper": dict(ends="learned", w_eikonal=1.0),
+    # the reference's model: learned ends after a warm start, its loss weights 1e5 / 1e4 / 10 / 1, its
+    # space-time samples (none chosen near the moving zero set) [VPM]
+    "paper": dict(ends="learned", w_eikonal=1.0, band_fraction=0.0),
     # a translation: the velocity's Killing energy keeps the shape rigid in between (on a rotation the default
     # already meets every target, and this term costs it level-set residual: docs/morph.md)
     "rigid": dict(w_killing=300.0),

@@ -4,8 +4,11 @@
 Samples. The targets are evaluated once, on pools drawn at the start (box-and-shell points, points near S0 and
 S1, points on S0 and S1), and every step draws rows from the pools with the loop's generator, so a checkpoint
 resumes exactly. Space-time points: ``near_fraction`` of them near S0 or S1 (Gaussian offsets of
-``near_sigma``), the rest uniform in [-1 - shell, 1 + shell]^d, t uniform in [0, 1]. Ends: box points and
-surface points at t = 0 (against g0) and t = 1 (against g1).
+``near_sigma``), the rest uniform in [-1 - shell, 1 + shell]^d, t uniform in [0, 1]; with ``band_fraction`` > 0,
+that fraction is instead chosen near the moving zero set, where the residuals are measured: candidates from both
+pools at uniform times, f evaluated there with the step's weights (value only, outside the AD graph), the smallest
+|f| kept (:func:`draw_band`; a function of the weights and the generator, so a checkpoint still resumes exactly).
+Ends: box points and surface points at t = 0 (against g0) and t = 1 (against g1).
 
 Exact ends (``config.ends == "exact"``): f = (1 - t) g0 + t g1 + t (1 - t) h (:class:`~drskel.morph.model.EndsJet`),
 so the space-time points carry g0, g1 and their gradients (evaluated once on the pools), there are no end points
@@ -35,7 +38,9 @@ from drskel.morph.model import (
     EndsJet,
     FieldJet,
     MorphField,
+    end_weights,
     field_spec,
+    time_column,
     velocity,
     velocity_and_jacobian,
     velocity_spec,
@@ -48,6 +53,7 @@ from drskel.morph.shapes import (
     surface_points,
     target_volume,
 )
+from drskel.nn import jets
 from drskel.nn.jets import columns, unflatten
 from drskel.nn.loop import Checkpoint, run_adam
 from drskel.nn.schedules import cosine_lr
@@ -180,15 +186,46 @@ class Batch(NamedTuple):
         return (self.g0, self.grad_g0), (self.g1, self.grad_g1)
 
 
-def draw_batch(pools: Pools, config: MorphConfig, rng: np.random.Generator, nise: bool) -> Batch:
-    near_count = int(round(config.batch * config.near_fraction))
-    box_rows = rng.integers(0, len(pools.box), config.batch - near_count)
+def band_count(config: MorphConfig) -> int:
+    """Space-time points of a step chosen near the moving zero set (``band_fraction``)."""
+    return int(round(config.batch * config.band_fraction))
+
+
+def draw_band(pools: Pools, config: MorphConfig, rng: np.random.Generator, f_at) -> tuple[np.ndarray, np.ndarray]:
+    """(rows, t) of the ``band_count`` space-time points nearest the zero set of the current f: candidates from
+    both pools (rows numbered box then near) at uniform times, ``f_at(rows, t)`` (numpy) their f, the smallest |f|
+    kept (a stable sort: the same weights and generator give the same points)."""
+    count = band_count(config)
+    rows = rng.integers(0, len(pools.box) + len(pools.near), count * config.band_candidates)
+    t = rng.uniform(0.0, 1.0, len(rows))
+    keep = np.argsort(np.abs(f_at(rows, t)), kind="stable")[:count]
+    return rows[keep], t[keep]
+
+
+def pool_rows(pools: Pools, rows: np.ndarray, i: int | None = None, k: int = 0) -> np.ndarray:
+    """Points (``i`` None) or g_i's values (k = 0) / gradients (k = 1) at rows numbered box then near."""
+    box, near = (pools.box, pools.near) if i is None else (pools.box_targets[i][k], pools.near_targets[i][k])
+    inside = rows < len(pools.box)
+    out = np.empty((len(rows),) + box.shape[1:], box.dtype)
+    out[inside] = box[rows[inside]]
+    out[~inside] = near[rows[~inside] - len(pools.box)]
+    return out
+
+
+def draw_batch(pools: Pools, config: MorphConfig, rng: np.random.Generator, nise: bool, band=None) -> Batch:
+    """One step's samples; ``band``: the (rows, t) of :func:`draw_band`, appended to the space-time points."""
+    free = config.batch - (0 if band is None else len(band[0]))
+    near_count = int(round(free * config.near_fraction))
+    box_rows = rng.integers(0, len(pools.box), free - near_count)
     near_rows = rng.integers(0, len(pools.near), near_count)
-    x = np.concatenate([pools.box[box_rows], pools.near[near_rows]])
-    t = rng.uniform(0.0, 1.0, config.batch)
+    x = np.concatenate([pools.box[box_rows], pools.near[near_rows]] + ([] if band is None else [pool_rows(pools, band[0])]))
+    t = rng.uniform(0.0, 1.0, free)
+    if band is not None:
+        t = np.concatenate([t, band[1]])
 
     def at_x(i, k):  # g_i's values (k = 0) or gradients (k = 1) at x
-        return np.concatenate([pools.box_targets[i][k][box_rows], pools.near_targets[i][k][near_rows]])
+        parts = [pools.box_targets[i][k][box_rows], pools.near_targets[i][k][near_rows]]
+        return np.concatenate(parts + ([] if band is None else [pool_rows(pools, band[0], i, k)]))
 
     if config.ends == "exact":
         g0, g1 = _tensor(at_x(0, 0)), _tensor(at_x(1, 0))
@@ -328,8 +365,21 @@ def fit_morph(g0, g1, config: MorphConfig, callback: Callable | None = None, res
     else:
         buffers = {name: np.zeros_like(values) for name, values in resume.params.items()}
 
+    def f_now(params):  # f at pool rows and times with the step's weights (value only, outside the AD graph)
+        layers = unflatten(f_spec, dr.detach(params["f"]))
+
+        def at(rows, t):
+            value = jets.Jet(f_spec, layers, _tensor(pool_rows(pools, rows)), time_column(_tensor(t))).value
+            h = np.asarray(value.numpy(), np.float64)
+            if not exact:
+                return h
+            w0, w1, wh = end_weights(t)
+            return w0 * pool_rows(pools, rows, 0) + w1 * pool_rows(pools, rows, 1) + wh * h
+        return at
+
     def step_loss(step, params, rng):
-        batch = draw_batch(pools, config, rng, nise)
+        band = draw_band(pools, config, rng, f_now(params)) if band_count(config) else None
+        batch = draw_batch(pools, config, rng, nise, band)
         return morph_loss(config, dim, f_spec, v_spec, params["f"], params.get("v"), batch, step)
 
     def rates(step):
