@@ -24,8 +24,8 @@ all of them in ``--pairs`` / ``--methods`` (it trains only what is missing). Met
 * drift_ratio: nise's drift over adaptive's, on the ellipse and on cylinder -> torus (where both ran).
 
 Every run uses the morph preset ``--preset`` (``drskel.morph.config.MORPH_PRESETS``; default: exact ends, eikonal
-weight 1000, half the space-time points near the moving zero set) with the bench's schedule; ``--preset paper`` is the reference's model (learned ends), into folders
-and labels suffixed ``paper``. ``--ends`` overrides the preset's ends and suffixes the same way (the earlier
+weight 1000, half the space-time points near the moving zero set) with the bench's schedule; ``--preset paper`` is
+the reference's model (learned ends), into folders and labels suffixed ``paper``. ``--ends`` overrides the preset's ends and suffixes the same way (the earlier
 sessions' ``exact`` runs: ``--preset paper --ends exact`` was their ``--ends exact``). With exact ends (no warm
 start, ``pretrain_steps`` unused) a morph.npz holds both shapes, and the metrics read it alone.
 """

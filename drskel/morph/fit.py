@@ -32,6 +32,7 @@ import drjit as dr
 import numpy as np
 
 from drskel.errors import InputError
+from drskel.fields.blend import weighted_sum
 from drskel.morph import losses
 from drskel.morph.config import MorphConfig
 from drskel.morph.model import (
@@ -373,8 +374,7 @@ def fit_morph(g0, g1, config: MorphConfig, callback: Callable | None = None, res
             h = np.asarray(value.numpy(), np.float64)
             if not exact:
                 return h
-            w0, w1, wh = end_weights(t)
-            return w0 * pool_rows(pools, rows, 0) + w1 * pool_rows(pools, rows, 1) + wh * h
+            return weighted_sum(end_weights(t), (pool_rows(pools, rows, 0), pool_rows(pools, rows, 1), h))
         return at
 
     def step_loss(step, params, rng):
