@@ -50,13 +50,14 @@ sys.path.insert(0, str(ROOT))
 from drskel.morph.config import MORPH_PRESETS  # noqa: E402
 from drskel.morph.shapes import Polygon, builtin, grid_points, projected, surface_points  # noqa: E402
 
-#: The bench's schedule (2D): see docs/morph.md for how it was chosen.
-BENCH_2D = dict(width=64, batch=2048, batch_ends=512, batch_surface=256, pretrain_steps=200, steps=3000, lr=5e-4,
+#: The bench's schedule (2D): see docs/morph.md for how it was chosen; 9000 steps since 2026-12-25 (3000 before:
+#: the glyphs' residuals fell with the steps, within the issue's 10 minutes a pair).
+BENCH_2D = dict(width=64, batch=2048, batch_ends=512, batch_surface=256, pretrain_steps=200, steps=9000, lr=5e-4,
                 lr_final=1e-5)
 
 
-#: 3D: the same loss at a 3D batch, fewer steps (a 3D step costs several 2D ones).
-BENCH_3D = dict(width=64, batch=4096, batch_ends=1024, batch_surface=512, pretrain_steps=200, steps=2000, lr=5e-4,
+#: 3D: the same loss at a 3D batch, fewer steps (a 3D step costs several 2D ones); 6000 since 2026-12-25 (2000 before).
+BENCH_3D = dict(width=64, batch=4096, batch_ends=1024, batch_surface=512, pretrain_steps=200, steps=6000, lr=5e-4,
                 lr_final=1e-5)
 
 
@@ -246,8 +247,9 @@ def main(argv=None) -> int:
     parser.add_argument("--evaluate-only", action="store_true",
                         help="evaluate the runs already in --out (training only the missing ones)")
     parser.add_argument("--step-ratio", type=Path, default=None, metavar="PYTHON",
-                        help="also time our training step against scripts/torch_morph_step.py run by this Python "
-                        "(a side environment with PyTorch), alternating, and write step_ratio.json")
+                        help="time our training step (presets default and paper) against scripts/torch_morph_step.py "
+                        "run by this Python (a side environment with PyTorch), alternating, write step_ratio.json, and "
+                        "train nothing")
     parser.add_argument("--chamfer-floor", action="store_true",
                         help="print the 3D Chamfer measure of each exact shape against itself, and train nothing")
     args = parser.parse_args(argv)
@@ -264,6 +266,7 @@ def main(argv=None) -> int:
     args.out.mkdir(parents=True, exist_ok=True)
     if args.step_ratio is not None:
         step_ratio(args.out, args.step_ratio, args.threads)
+        return 0
     shapes = pairs(default_font())
     runs = [(p, m) for m in args.methods for p in args.pairs if p in shapes
             and (m != "adaptive" or 0 in args.seeds) and (m != "nise" or args.nise_pairs is None or p in args.nise_pairs)]
@@ -333,29 +336,34 @@ def main(argv=None) -> int:
     return 0
 
 
-def our_step_seconds(steps: int = 40) -> float:
-    """Median wall seconds of our adaptive 2D step at the bench's sizes (after a warm-up: kernels compiled), on the
-    reference's model (the ``paper`` preset: learned ends, the loss that scripts/torch_morph_step.py builds)."""
+def our_step_seconds(preset: str, steps: int = 40) -> float:
+    """Median wall seconds of our adaptive 2D step at the bench's sizes (after a warm-up: kernels compiled) under
+    ``preset`` (``default`` or ``paper``: the two losses that scripts/torch_morph_step.py builds)."""
     from drskel.morph.config import morph_preset
     from drskel.morph.fit import fit_morph
 
     stamps = []
-    config = morph_preset("paper", **{**BENCH_2D, "pretrain_steps": 0, "steps": steps})
+    config = morph_preset(preset, **{**BENCH_2D, "pretrain_steps": 0, "steps": steps})
     fit_morph(builtin("disk"), builtin("disk-right"), config, callback=lambda step, row: stamps.append(time.perf_counter()))
     gaps = sorted(np.diff(stamps)[5:])
     return float(gaps[len(gaps) // 2])
 
 
-def step_ratio(out: Path, python: Path, threads: int) -> None:
+def step_ratio(out: Path, python: Path, threads: int, rounds: int = 3) -> None:
     results = []
-    for _ in range(2):  # alternate, the machine's load changes
-        ours = our_step_seconds()
-        theirs = json.loads(subprocess.run([str(python), str(ROOT / "scripts" / "torch_morph_step.py"), "--threads",
-                                            str(threads)], capture_output=True, text=True, check=True).stdout)
-        results.append({"drskel": ours, "torch": theirs["torch_step_seconds"], "ratio": theirs["torch_step_seconds"] / ours})
-        print(f"step: drskel {ours * 1e3:.1f} ms, PyTorch eager {theirs['torch_step_seconds'] * 1e3:.1f} ms "
-              f"(torch / drskel {results[-1]['ratio']:.2f})", flush=True)
-    (out / "step_ratio.json").write_text(json.dumps({"rounds": results, "threads": threads,
+    for _ in range(rounds):  # alternate, the machine's load changes
+        for preset in ("default", "paper"):
+            ours = our_step_seconds(preset)
+            theirs = json.loads(subprocess.run(
+                [str(python), str(ROOT / "scripts" / "torch_morph_step.py"), "--threads", str(threads), "--preset",
+                 preset], capture_output=True, text=True, check=True).stdout)
+            results.append({"preset": preset, "drskel": ours, "torch": theirs["torch_step_seconds"],
+                            "ratio": theirs["torch_step_seconds"] / ours, "torch_version": theirs["torch"]})
+            print(f"step ({preset}): drskel {ours * 1e3:.1f} ms, PyTorch eager {theirs['torch_step_seconds'] * 1e3:.1f} "
+                  f"ms (torch / drskel {results[-1]['ratio']:.2f})", flush=True)
+    cpu = subprocess.run(["lscpu"], capture_output=True, text=True).stdout
+    model = next((line.split(":", 1)[1].strip() for line in cpu.splitlines() if line.startswith("Model name")), "?")
+    (out / "step_ratio.json").write_text(json.dumps({"rounds": results, "threads": threads, "cpu": model,
                                                       "load": open("/proc/loadavg").read().strip()}, indent=2))
 
 

@@ -196,6 +196,24 @@ def test_parameter_gradient_of_each_loss_term(method, dim, ends):
                                  what=f"{method} {dim}D {ends} ends {name}")
 
 
+@pytest.mark.parametrize("dim", (2, 3))
+def test_parameter_gradient_of_the_eikonal_term_on_the_band_points(dim):
+    """eikonal_points = band: the eikonal mean weighted to the last (band) rows of the batch."""
+    f_spec, v_spec, f, v = nets("adaptive", dim, seed=6)
+    config = MorphConfig(ends="exact", eikonal_points="band")
+    batch = batch64("adaptive", dim, ends="exact")._replace(
+        eikonal_weights=tensor64(np.concatenate([np.zeros(12), np.full(8, 20 / 8)])))
+    plain = batch64("adaptive", dim, ends="exact")
+
+    def eikonal(flat, batch=batch):
+        return morph_loss(config, dim, f_spec, v_spec, flat, flat64(v), batch)[1]["eikonal"]
+
+    check_parameter_gradient(eikonal, f, count=12, rtol=1e-5, atol=1e-7, what=f"{dim}D eikonal on the band")
+    st = EndsJet(field_jet(f_spec, f, *space_time(20, dim, 3)), tensor64(space_time(20, dim, 3)[1]), plain.ends_at_x())
+    norms = np.linalg.norm(to_numpy(st.grad_columns), axis=1)
+    assert np.isclose(to_numpy(eikonal(flat64(f))), np.mean((norms[12:] - 1) ** 2), rtol=1e-10)
+
+
 def test_level_set_weight_ramp_and_its_parameter_gradient():
     config = MorphConfig(ends="learned", lse_ramp=100, lse_ramp_start=1e-2)  # batch64's end points: learned ends
     weights = [config.lse_weight(k) for k in (0, 50, 100, 500)]
@@ -489,6 +507,25 @@ def test_exact_end_frames_are_skeletonised_by_depth(tmp_path):
     assert x.max() > 0.2 and y.max() > 0.3 and (g1.values(letter["mesh"].vertices)[0] < -0.05).all()
 
 
+def test_softened_end_frames_are_skeletonised_by_the_gradient_dip(tmp_path):
+    """Softened ends (the default) are no exact distances: |grad u| dips on the medial axis, where the softening
+    averages the two sides' gradients, and the paper's criterion finds it."""
+    from drskel.morph.outputs import frame_skeletons
+
+    f_spec, v_spec, f, v = nets("adaptive", 2)
+    g0, g1 = shapes.Polygon((RECTANGLE,), "rectangle"), shapes.Polygon((L_SHAPE,), "L")
+    morph = MorphField("adaptive", f_spec, v_spec, f, v, 0.1, None, shapes.Softened(g1, 0.5), {}, "exact",
+                       shapes.Softened(g0, 0.5))
+    rectangle, letter = frame_skeletons(tmp_path, morph, [0.0, 1.0], 1000)
+    assert rectangle["criterion"] == letter["criterion"] == "grad_norm"
+    assert rectangle["betti"] == [1, 0] and letter["betti"] == [1, 0]
+    x, y = rectangle["mesh"].vertices.T
+    off_axis = np.minimum(np.abs(y), np.abs((0.5 - np.abs(x)) - (0.2 - np.abs(y))))
+    assert off_axis.max() < 0.03 and x.max() - x.min() > 0.5, (off_axis.max(), x.max() - x.min())  # 0.012, 0.62
+    x, y = letter["mesh"].vertices.T
+    assert x.max() > 0.2 and y.max() > 0.3 and (g1.values(letter["mesh"].vertices)[0] < -0.05).all()
+
+
 # ---------------------------------------------------------------------- the command line
 def run_cli(*args, cwd):
     return subprocess.run([sys.executable, "-m", "drskel.morph", *args], cwd=cwd, capture_output=True, text=True,
@@ -557,6 +594,8 @@ def test_bad_shapes_exit_2_with_one_message(tmp_path, args, message):
     (["disk", "disk", "--preset", "magic"], "invalid choice"),
     (["disk", "disk", "--steps", "0"], "steps"),
     (["disk", "disk", "--method", "nise", "--w-killing", "1"], "w_killing"),
+    (["disk", "disk", "--end-softening", "1"], "end_softening"),
+    (["disk", "disk", "--eikonal-points", "some"], "invalid choice"),
     (["disk"], "both SOURCE and TARGET"),
 ])
 def test_bad_options_exit_2_with_one_message(tmp_path, capsys, args, message):
@@ -708,3 +747,61 @@ def test_band_points_are_the_candidates_nearest_the_zero_set_with_their_targets(
     assert np.array_equal(x[-64:], pool_rows(pools, band[0]).astype(np.float32))
     assert np.allclose(batch.g0.numpy(), g0.values(x.astype(np.float64))[0], atol=1e-5)
     assert np.allclose(batch.g1.numpy(), g1.values(x.astype(np.float64))[0], atol=1e-5)
+
+
+@pytest.mark.parametrize("name", ("square45", "ellipse", "cube45", "torus"))
+def test_softened_distance_keeps_the_zero_set_and_sign_and_its_gradient_is_the_derivative(name):
+    from drskel.fields.analytic import evaluate
+
+    target = shapes.builtin(name)
+    soft = shapes.Softened(target, 0.5, 16)
+    p = np.random.default_rng(0).uniform(-0.9, 0.9, (300, target.dim))
+    u, grad = soft.values(p)
+    exact = target.values(p)[0]
+    assert np.array_equal(np.sign(u), np.sign(exact))  # the stencil's ball never reaches the surface
+    on = p - exact[:, None] * target.values(p)[1]  # points on the surface: the same zero (the ball has radius 0)
+    assert np.abs(soft.values(on)[0]).max() < 1e-6
+    fd = jacobian_fd(lambda q: soft.values(q)[0], p, eps=1e-7)
+    assert np.median(np.linalg.norm(fd - grad, axis=1)) < 1e-5  # away from the kinks of the stencil's copies
+    assert np.quantile(np.linalg.norm(fd - grad, axis=1), 0.9) < 1e-4
+    xi = shapes.ball_stencil(target.dim, 16)  # the definition, from the target's float64 numpy values
+    reference = np.mean([target.values(p + 0.5 * np.abs(exact)[:, None] * k)[0] for k in xi], axis=0)
+    assert np.allclose(u, reference, rtol=0, atol=1e-10)
+    u32, grad32 = evaluate(soft, p)  # the per-lane protocol in float32 (as the morph's slices run it)
+    assert np.allclose(u32, u, rtol=0, atol=1e-5) and np.allclose(grad32, grad, rtol=0, atol=1e-4)
+    assert len(soft.dr_state()) == target.dim  # the stencil's columns, made outside any recording
+    arrays = {}
+    record = shapes.shape_record(soft, arrays, "g0")
+    assert shapes.shape_from_record(json.loads(json.dumps(record)), arrays) == soft
+
+
+def test_softened_distance_equals_the_distance_where_it_is_linear_and_smooths_its_kinks():
+    square = shapes.OrientedBox((0.0, 0.0), (0.3, 0.3))
+    soft = shapes.Softened(square, 0.5)
+    assert np.allclose(shapes.ball_stencil(2, 32).mean(axis=0), 0.0, atol=1e-15)
+    beside = np.array([[0.0, 0.4], [0.05, -0.45], [-0.42, 0.1]])  # outside a face: the distance is linear there
+    assert np.allclose(soft.values(beside)[0], square.values(beside)[0], atol=1e-12)
+    assert np.allclose(np.linalg.norm(soft.values(beside)[1], axis=1), 1.0, atol=1e-12)
+    diagonal = np.array([[0.1, 0.1], [-0.15, 0.15], [0.2, -0.2]])  # the medial axis: u has a kink, |grad u| = 1
+    u, grad = soft.values(diagonal)
+    assert np.all(np.linalg.norm(grad, axis=1) < 0.9)  # the two sides' gradients averaged: a smooth ridge
+    # inside, u is the largest of the faces' affine functions (convex): its ball means lie above it, still < 0
+    assert np.all(u > square.values(diagonal)[0] + 1e-3) and np.all(u < 0)
+
+
+def test_eikonal_on_the_band_is_the_mean_over_the_band_points():
+    from drskel.morph.fit import draw_band, draw_batch, make_pools, pool_rows
+
+    g0, g1 = shapes.builtin("disk"), shapes.builtin("disk-right")
+    config = tiny_config(ends="exact", band_fraction=0.25, eikonal_points="band")
+    pools = make_pools(g0, g1, config, size=4096)
+    band = draw_band(pools, config, np.random.default_rng(3),
+                     lambda rows, t: (1 - t) * pool_rows(pools, rows, 0) + t * pool_rows(pools, rows, 1))
+    batch = draw_batch(pools, config, np.random.default_rng(4), False, band)
+    weights = batch.eikonal_weights.numpy()
+    k = len(band[0])
+    assert np.all(weights[:-k] == 0) and np.allclose(weights[-k:], config.batch / k)
+    grads = [batch.g0 * 0.0 + c for c in (0.3, 0.4)]  # |grad| 0.5 at every point
+    assert np.isclose(losses.eikonal(grads, batch.eikonal_weights).numpy(), 0.25, rtol=1e-6)
+    plain = draw_batch(pools, dataclasses.replace(config, eikonal_points="all"), np.random.default_rng(4), False, band)
+    assert plain.eikonal_weights is None

@@ -23,6 +23,7 @@ from drskel.errors import InputError
 
 METHODS = ("adaptive", "divfree", "free", "nise")
 ENDS = ("learned", "exact")
+EIKONAL_POINTS = ("all", "band")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -43,6 +44,11 @@ class MorphConfig:
         "docs/morph.md)",
         choices=ENDS,
     )
+    end_softening: float = option(
+        0.5, "exact ends of exact distances (analytic shapes): blend g_i averaged over the ball of radius "
+        "end_softening x |g_i| about each point instead of g_i, in [0, 1): the same zero sets and signs, the "
+        "distances' kinks on their medial axes, which h cannot cancel and a transport would move, smoothed (a fitted "
+        "field is smooth already and is not softened; measurements: docs/morph.md); 0: the distances themselves")
     # --- networks [SIREN]
     width: int = option(64, "neurons per hidden layer of the space-time field f(x, t)")
     depth: int = option(3, "hidden layers of f")
@@ -66,6 +72,10 @@ class MorphConfig:
         "each step draws band_candidates times as many points (box and near S0/S1, t uniform), evaluates f there "
         "with the current weights and keeps those where |f| is smallest (0: none, the reference's sampling)")
     band_candidates: int = option(4, "candidates drawn per point kept near the zero set (band_fraction)")
+    eikonal_points: str = option(
+        "band", "where the eikonal term is applied: all = every space-time point; band = only the points chosen near "
+        "the moving zero set (band_fraction > 0; with none, every point), where the residuals are measured",
+        choices=EIKONAL_POINTS)
     ends_near_fraction: float = option(
         0.5, "fraction of the Dirichlet/Neumann box points at t = 0 and 1 drawn near S_i (the same offsets; 0: "
         "uniform in the box, the reference's; why 0.5: docs/morph.md)")
@@ -100,7 +110,8 @@ class MorphConfig:
     pretrain_lr: float = option(
         1.5e-3, "Adam learning rate of the warm start at its start, cosine decay to pretrain_lr_final")
     pretrain_lr_final: float = option(5e-4, "learning rate of the warm start at its last step")
-    steps: int = option(3000, "Adam steps of the morph (the benchmark's schedule: docs/morph.md)")
+    steps: int = option(3000, "Adam steps of the morph (the benchmark runs 9000 in 2D and 6000 in 3D, where the "
+                        "residuals are lower: docs/morph.md)")
     lr: float = option(5e-4, "Adam learning rate of f at the start [VPM: 5e-5 for both networks]")
     lr_final: float = option(1e-5, "learning rate at the last step (cosine decay)")
     warmup: int = option(
@@ -152,6 +163,11 @@ class MorphConfig:
                      "w_kinetic", "w_killing"):
             if not getattr(self, name) >= 0:
                 raise InputError(f"{name}: expected a number >= 0, got {getattr(self, name)!r}")
+        if not 0.0 <= self.end_softening < 1.0:
+            raise InputError(f"end_softening: expected a value in [0, 1) (at 1 the ball reaches the surface and the "
+                             f"zero set moves), got {self.end_softening!r}")
+        if self.eikonal_points not in EIKONAL_POINTS:
+            raise InputError(f"eikonal_points: expected one of {', '.join(EIKONAL_POINTS)}, got {self.eikonal_points!r}")
         if self.w_killing > 0 and self.method == "nise":
             raise InputError("w_killing: nise's velocity is not a network (its Jacobian needs the Hessian of f); use "
                              "w_killing 0 with nise, or a velocity network (adaptive, divfree, free)")

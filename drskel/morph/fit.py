@@ -48,8 +48,10 @@ from drskel.morph.model import (
 )
 from drskel.morph.shapes import (
     Scaled,
+    Softened,
     centroid,
     grid_volume,
+    is_exact_distance,
     shape_record,
     surface_points,
     target_volume,
@@ -181,6 +183,7 @@ class Batch(NamedTuple):
     g0: object = None       # (N,) g0 at x (exact ends)
     grad_g0: list = None    # d (N,) columns of grad g0 at x (exact ends)
     grad_g1: list = None    # and of grad g1
+    eikonal_weights: object = None  # (N,) per-point weights of the eikonal mean (``eikonal_points`` band), or None
 
     def ends_at_x(self):
         """((g0, grad g0 columns), (g1, grad g1 columns)) at the space-time points (exact ends)."""
@@ -228,10 +231,13 @@ def draw_batch(pools: Pools, config: MorphConfig, rng: np.random.Generator, nise
         parts = [pools.box_targets[i][k][box_rows], pools.near_targets[i][k][near_rows]]
         return np.concatenate(parts + ([] if band is None else [pool_rows(pools, band[0], i, k)]))
 
+    eikonal_weights = None
+    if band is not None and config.eikonal_points == "band":  # the mean over the band's rows (the last ones)
+        eikonal_weights = _tensor(np.concatenate([np.zeros(free), np.full(len(band[0]), len(x) / len(band[0]))]))
     if config.ends == "exact":
         g0, g1 = _tensor(at_x(0, 0)), _tensor(at_x(1, 0))
         return Batch(_tensor(x), _tensor(t), g1, None, None, None, None, g0, columns(_tensor(at_x(0, 1))),
-                     columns(_tensor(at_x(1, 1))))
+                     columns(_tensor(at_x(1, 1))), eikonal_weights)
     g1 = _tensor(at_x(1, 0)) if nise else None
     pts, times, vals, grads = [], [], [], []
     for i in (0, 1):
@@ -243,7 +249,7 @@ def draw_batch(pools: Pools, config: MorphConfig, rng: np.random.Generator, nise
             times.append(np.full(count, float(i)))
     grad_e = np.concatenate(grads)
     return Batch(_tensor(x), _tensor(t), g1, _tensor(np.concatenate(pts)), _tensor(np.concatenate(times)),
-                 _tensor(np.concatenate(vals)), columns(_tensor(grad_e)))
+                 _tensor(np.concatenate(vals)), columns(_tensor(grad_e)), eikonal_weights=eikonal_weights)
 
 
 def morph_loss(config: MorphConfig, dim: int, f_spec, v_spec, f_flat, v_flat, batch: Batch, step: int | None = None):
@@ -265,7 +271,7 @@ def morph_loss(config: MorphConfig, dim: int, f_spec, v_spec, f_flat, v_flat, ba
         ends = FieldJet(f_spec, f_layers, batch.xe, batch.te)
         terms["dirichlet"] = losses.dirichlet(ends.value, batch.ge)
         terms["neumann"] = losses.neumann(ends.grad_columns, batch.grad_ge)
-    terms["eikonal"] = losses.eikonal(st.grad_columns)
+    terms["eikonal"] = losses.eikonal(st.grad_columns, batch.eikonal_weights)
     terms["kinetic"] = losses.kinetic(V)
     if J is not None:
         terms["killing"] = losses.killing(J)
@@ -331,6 +337,8 @@ def fit_morph(g0, g1, config: MorphConfig, callback: Callable | None = None, res
     f_spec = field_spec(dim, config.width, config.depth, config.omega0)
     v_spec = velocity_spec(config.method, dim, config.velocity_width, config.velocity_depth, config.velocity_omega0)
     exact = config.ends == "exact"
+    if exact and config.end_softening > 0:  # exact distances only: a fitted field is a smooth network already
+        g0, g1 = (Softened(g, config.end_softening) if is_exact_distance(g) else g for g in (g0, g1))
     if exact:  # the shapes are part of f and go into morph.npz: refuse what cannot be stored before training
         for shape in (g0, g1):
             shape_record(shape, {}, "check")

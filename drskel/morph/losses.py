@@ -47,10 +47,10 @@ def neumann(grad_columns, target_columns):
     return dr.mean(1.0 - dot / dr.sqrt(dr.maximum(na * nb, _TINY)))
 
 
-def eikonal(grad_columns):
-    """mean (|grad f| - 1)^2."""
+def eikonal(grad_columns, weights=None):
+    """mean (|grad f| - 1)^2 (times ``weights`` (N,) point by point when given)."""
     r = dr.sqrt(dr.maximum(sum(g * g for g in grad_columns), _TINY)) - 1.0
-    return dr.mean(r * r)
+    return dr.mean(r * r if weights is None else weights * r * r)
 
 
 def kinetic(V):

@@ -209,6 +209,7 @@ class MorphField:
     meta: dict = dataclasses.field(default_factory=dict)
     ends: str = "learned"
     source: object = None
+    _end_cache: dict = dataclasses.field(default_factory=dict, init=False, repr=False, compare=False)
 
     def __post_init__(self):
         if self.ends == "exact" and (self.source is None or self.target is None):
@@ -258,11 +259,8 @@ class MorphField:
         f = FieldJet(self.f_spec, jets.unflatten(self.f_spec, flat), x, tt)
         g1 = None
         if self.exact_ends:  # the shapes per lane (float32, as the network; their values() are float64 numpy)
-            from drskel.fields.analytic import evaluate
-
             ends = []
-            for shape in (self.source, self.target):
-                u, grad = evaluate(shape, points)
+            for u, grad in self._ends_at(points):
                 ends.append((T(backend.aligned_copy(u, np.float32)), jets.columns(T(backend.aligned_copy(grad, np.float32)))))
             f, g1 = EndsJet(f, tt, ends), ends[1][0]
         out = [f.value, f.grad_columns, f.dt]
@@ -281,6 +279,19 @@ class MorphField:
         grad = np.stack([np.asarray(g.numpy(), np.float64) for g in out[1]], axis=1)
         vel = np.stack([np.asarray(v.numpy(), np.float64) for v in out[3]], axis=1) if want_velocity else None
         return value, grad, dt, vel
+
+    def _ends_at(self, points: np.ndarray) -> list:
+        """[(g0, grad g0), (g1, grad g1)] at the points (per lane, float32), kept for the last few point sets: a sweep
+        over t (volumes, frames, the benchmark's counts) evaluates the shapes, which do not depend on t, once."""
+        from drskel.fields.analytic import evaluate
+
+        key = (points.shape, hash(points.tobytes()))
+        cache = self._end_cache
+        if key not in cache:
+            if len(cache) >= 64:  # 64 chunks of <= 2^16 points: <= 200 MB in 3D
+                cache.pop(next(iter(cache)))
+            cache[key] = [evaluate(shape, points) for shape in (self.source, self.target)]
+        return cache[key]
 
     def values(self, points: np.ndarray, t, chunk: int = 1 << 16) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """f, grad f and d_t f at (N, d) points and time(s) ``t`` (numpy, float32 evaluation)."""

@@ -365,13 +365,8 @@ class Polygon:
         return ()
 
 
-@dataclasses.dataclass(frozen=True)
-class Scaled:
-    """``target`` scaled by ``factor`` about ``center``: g(x) = factor * target(center + (x - center) / factor)."""
-
-    target: object
-    center: tuple[float, ...]
-    factor: float
+class _Derived:
+    """A shape made from ``self.target``: its dimension, name and Dr.Jit state are the target's."""
 
     @property
     def dim(self) -> int:
@@ -380,6 +375,18 @@ class Scaled:
     @property
     def name(self) -> str:
         return self.target.name
+
+    def dr_state(self):
+        return self.target.dr_state()
+
+
+@dataclasses.dataclass(frozen=True)
+class Scaled(_Derived):
+    """``target`` scaled by ``factor`` about ``center``: g(x) = factor * target(center + (x - center) / factor)."""
+
+    target: object
+    center: tuple[float, ...]
+    factor: float
 
     @property
     def volume(self) -> float | None:
@@ -396,8 +403,87 @@ class Scaled:
         u, grad = self.target.eval_dr(c + (p - c) / float(self.factor))
         return float(self.factor) * u, grad
 
-    def dr_state(self):
-        return self.target.dr_state()
+
+def ball_stencil(dim: int, count: int) -> np.ndarray:
+    """``count`` (even) points filling the unit disk (2D) or ball (3D) evenly, in opposite pairs (mean 0):
+    a sunflower spiral / a Fibonacci sphere at radii that make the density uniform."""
+    half = count // 2
+    k = np.arange(half) + 0.5
+    golden = math.pi * (3.0 - math.sqrt(5.0))
+    if dim == 2:
+        r, a = np.sqrt(k / half), k * golden
+        points = np.stack([r * np.cos(a), r * np.sin(a)], 1)
+    else:
+        z = 1.0 - 2.0 * k / half
+        ring = np.sqrt(1.0 - z * z)
+        points = np.cbrt(k / half)[:, None] * np.stack([ring * np.cos(k * golden), ring * np.sin(k * golden), z], 1)
+    return np.concatenate([points, -points])
+
+
+@dataclasses.dataclass(frozen=True)
+class Softened(_Derived):
+    """``target``'s distance averaged over the ball of radius ``alpha`` |u(x)| about x (``count`` stencil points,
+    :func:`ball_stencil`): g(x) = mean_k u(x + alpha |u(x)| xi_k). With alpha < 1 the ball never reaches the
+    surface, so g has u's zero set and sign exactly; where u is linear over the ball g = u (|grad g| = 1); the kinks
+    of u on its medial axis are smoothed at a scale growing with the distance from the surface.
+
+    grad g = mean_k grad u(y_k) + alpha sign(u) grad u(x) mean_k <xi_k, grad u(y_k)>, y_k = x + alpha |u(x)| xi_k.
+    """
+
+    target: object
+    alpha: float
+    count: int = 32
+
+    @property
+    def volume(self) -> float | None:
+        return self.target.volume
+
+    def values(self, points, chunk: int = 1 << 16):
+        """In float64 through :meth:`eval_dr` (compiled: several times faster than the targets' numpy paths on
+        the stencil's 32 points per point, e.g. the ellipse's Newton solve)."""
+        from drskel.fields.analytic import evaluate
+
+        points = _checked(points, self.dim)
+        parts = [evaluate(self, points[start:start + chunk], double=True) for start in range(0, len(points), chunk)]
+        if not parts:
+            return np.zeros(0), np.zeros((0, self.dim))
+        return np.concatenate([u for u, _ in parts]), np.concatenate([g for _, g in parts])
+
+    def eval_dr(self, p):
+        import drjit as dr
+
+        u, grad = self.target.eval_dr(p)
+        r = float(self.alpha) * dr.abs(u)
+        Float = type(u)
+        stencil = _stencil_columns(self.dim, self.count, Float)
+        index = dr.uint32_array_t(Float)
+
+        def body(k, value, mean_grad, along):  # one stencil point per turn: one copy of the target in the kernel
+            offset = type(p)(*[dr.gather(Float, column, k) for column in stencil])
+            uk, gk = self.target.eval_dr(p + r * offset)
+            return k + 1, value + uk, mean_grad + gk, along + dr.dot(offset, gk)
+
+        _, value, mean_grad, along = dr.while_loop(
+            (dr.zeros(index, dr.width(p)), dr.zeros(Float, dr.width(p)), dr.zeros(type(p), dr.width(p)),
+             dr.zeros(Float, dr.width(p))), lambda k, *_: k < self.count, body)
+        scale = 1.0 / self.count
+        return value * scale, mean_grad * scale + (float(self.alpha) * scale) * dr.sign(u) * along * grad
+
+    def dr_state(self):  # the stencil too: a recording (dr.freeze) cannot create arrays from host data
+        from drskel.runtime import backend
+
+        return (*self.target.dr_state(), *_stencil_columns(self.dim, self.count, backend.current().float_type()))
+
+
+_STENCILS: dict = {}
+
+
+def _stencil_columns(dim: int, count: int, Float) -> list:
+    """:func:`ball_stencil`'s columns as Dr.Jit arrays of type ``Float``, made once."""
+    key = (dim, count, Float)
+    if key not in _STENCILS:
+        _STENCILS[key] = [Float(column) for column in ball_stencil(dim, count).T]
+    return _STENCILS[key]
 
 
 def is_exact_distance(field) -> bool:
@@ -541,7 +627,7 @@ def builtin(name: str):
 
 # ---------------------------------------------------------------------- storing a target
 def _storable_kinds() -> dict:
-    return {kind.__name__: kind for kind in (AnalyticTarget, FieldTarget, Scaled, *_exact_kinds())}
+    return {kind.__name__: kind for kind in (AnalyticTarget, FieldTarget, Scaled, Softened, *_exact_kinds())}
 
 
 def shape_record(shape, arrays: dict, key: str) -> dict:
