@@ -336,6 +336,14 @@ def main(argv=None) -> int:
     return 0
 
 
+def cpu_model() -> str:
+    """The CPU, as every benchmark names it (scripts/bench_gemm.py: model, family, clock; scripts/ is on the path of a
+    script)."""
+    from bench_gemm import cpu_model as describe
+
+    return describe()
+
+
 def our_step_seconds(preset: str, steps: int = 40) -> float:
     """Median wall seconds of our adaptive 2D step at the bench's sizes (after a warm-up: kernels compiled) under
     ``preset`` (``default`` or ``paper``: the two losses that scripts/torch_morph_step.py builds)."""
@@ -361,9 +369,7 @@ def step_ratio(out: Path, python: Path, threads: int, rounds: int = 3) -> None:
                             "ratio": theirs["torch_step_seconds"] / ours, "torch_version": theirs["torch"]})
             print(f"step ({preset}): drskel {ours * 1e3:.1f} ms, PyTorch eager {theirs['torch_step_seconds'] * 1e3:.1f} "
                   f"ms (torch / drskel {results[-1]['ratio']:.2f})", flush=True)
-    cpu = subprocess.run(["lscpu"], capture_output=True, text=True).stdout
-    model = next((line.split(":", 1)[1].strip() for line in cpu.splitlines() if line.startswith("Model name")), "?")
-    (out / "step_ratio.json").write_text(json.dumps({"rounds": results, "threads": threads, "cpu": model,
+    (out / "step_ratio.json").write_text(json.dumps({"rounds": results, "threads": threads, "cpu": cpu_model(),
                                                       "load": open("/proc/loadavg").read().strip()}, indent=2))
 
 
@@ -393,9 +399,7 @@ def write(out: Path, rows, curves) -> None:
         writer.writerow(["pair", "method", "metric", "value", "target", "met"])
         writer.writerows(rows)
     (out / "bench_morph.md").write_text(markdown(rows))
-    cpu = subprocess.run(["lscpu"], capture_output=True, text=True).stdout
-    model = next((line.split(":", 1)[1].strip() for line in cpu.splitlines() if line.startswith("Model name")), "?")
-    (out / "machine.txt").write_text(f"{model}; {platform.platform()}; load {open('/proc/loadavg').read().strip()}\n")
+    (out / "machine.txt").write_text(f"{cpu_model()}; {platform.platform()}; load {open('/proc/loadavg').read().strip()}\n")
     import matplotlib
 
     matplotlib.use("Agg")

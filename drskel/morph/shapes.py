@@ -456,6 +456,7 @@ class Softened(_Derived):
         r = float(self.alpha) * dr.abs(u)
         Float = type(u)
         stencil = _stencil_columns(self.dim, self.count, Float)
+        count = dr.width(stencil[0])  # self.count rounded down to opposite pairs
         index = dr.uint32_array_t(Float)
 
         def body(k, value, mean_grad, along):  # one stencil point per turn: one copy of the target in the kernel
@@ -465,8 +466,8 @@ class Softened(_Derived):
 
         _, value, mean_grad, along = dr.while_loop(
             (dr.zeros(index, dr.width(p)), dr.zeros(Float, dr.width(p)), dr.zeros(type(p), dr.width(p)),
-             dr.zeros(Float, dr.width(p))), lambda k, *_: k < self.count, body)
-        scale = 1.0 / self.count
+             dr.zeros(Float, dr.width(p))), lambda k, *_: k < count, body)
+        scale = 1.0 / count
         return value * scale, mean_grad * scale + (float(self.alpha) * scale) * dr.sign(u) * along * grad
 
     def dr_state(self):  # the stencil too: a recording (dr.freeze) cannot create arrays from host data
